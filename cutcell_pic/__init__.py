@@ -1,0 +1,17 @@
+"""cutcell_pic: MPPIC for dense gas–solid flows on Cartesian grids cut by real geometry.
+
+Imports flow one way: geometry → grid → cut cells (→ gas, parcels → coupling → simulation → output).
+"""
+
+from .errors import CutCellPicError, GeometryError, GridError
+from .geometry import Geometry, Part, combine, load_geometry, surface_geometry
+from .grid import Grid
+from .cutcell import COVERED, CUT, REGULAR, CutCells, cut_cells, merge_small_cells, staircase_cells
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CutCellPicError", "GeometryError", "GridError",
+    "Geometry", "Part", "combine", "load_geometry", "surface_geometry",
+    "Grid", "CutCells", "cut_cells", "merge_small_cells", "staircase_cells", "COVERED", "CUT", "REGULAR",
+]
