@@ -124,6 +124,12 @@ def cut_cells(grid: Grid, geom: Geometry, small_cell_threshold: float = DEFAULT_
     s_x, s_y, s_z, moment, moment2, area, area_moment, rec_cell, rec_facet, rec_area = clip_surface(
         geom.triangles, geom.normals, planes[0], planes[1], planes[2])
 
+    if len(rec_cell) == 0:
+        inside = "all fluid" if geom.fluid_at_infinity + s_x[:, 0, 0].sum() / grid.face_areas[0] > 0.5 else "all solid"
+        raise GridError(f"no facet of the geometry lies inside the grid box, which is therefore {inside}: "
+                        f"the geometry misses the grid (surface spans {np.array2string(geom.bounds[0], precision=4)} .. "
+                        f"{np.array2string(geom.bounds[1], precision=4)} m, grid {grid.lo} .. {grid.hi} m)"
+                        f"{_units_hint(grid, geom)}")
     h = grid.spacing
     face_full = grid.face_areas
     open_area = []
