@@ -1,0 +1,110 @@
+"""The ``cutcell-pic`` command line.
+
+    cutcell-pic show GEOMETRY --shape NX NY NZ --out FILE.png [--scale S] [--fluid inside|outside]
+                     [--mesh-size H] [--lo X Y Z --hi X Y Z] [--pad FRAC] [--slice-axis x|y|z]
+
+``show`` loads the geometry, cuts it on the grid, prints the cut-cell report and writes a
+picture (see `cutcell_pic.visual.render_cut_cells`).  Errors in the input (a missing or open
+surface, a grid that misses it, ...) print ``error: <message>`` and exit with status 2.
+Each subcommand is a ``_cmd_<name>(args)`` function registered in `build_parser`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from . import __version__
+from .errors import CutCellPicError, GridError
+
+EXIT_INPUT_ERROR = 2
+DEFAULT_PAD = 0.05
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="cutcell-pic",
+        description="Cut-cell MPPIC on Cartesian grids cut by real geometry.")
+    parser.add_argument("--version", action="version", version=f"cutcell-pic {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    show = sub.add_parser(
+        "show", help="cut a geometry on a grid and write a picture of the cut cells",
+        description="Load GEOMETRY, compute its cut cells on a Cartesian grid, print the report and write a PNG: "
+                    "the surface with the cut cells coloured by volume fraction, and a slice through the middle "
+                    "of the grid with the grid lines and the surface's intersection.")
+    show.add_argument("geometry", metavar="GEOMETRY",
+                      help="closed surface: STL/OBJ/PLY, gmsh .geo/.step, or a .msh/.vtu mesh")
+    show.add_argument("--shape", type=int, nargs=3, metavar=("NX", "NY", "NZ"), required=True,
+                      help="cells per axis")
+    show.add_argument("--out", required=True, metavar="FILE.png", help="picture to write (PNG)")
+    show.add_argument("--scale", type=float, default=1.0, metavar="S",
+                      help="factor from file units to metres (1e-3 for a file in mm; default 1)")
+    show.add_argument("--fluid", choices=("inside", "outside"), default="inside",
+                      help="fluid inside the surface (a vessel, default) or outside it (an obstacle)")
+    show.add_argument("--mesh-size", type=float, default=None, metavar="H",
+                      help="largest surface element for gmsh formats [file units]")
+    show.add_argument("--lo", type=float, nargs=3, metavar=("X", "Y", "Z"), help="grid box low corner [m]")
+    show.add_argument("--hi", type=float, nargs=3, metavar=("X", "Y", "Z"), help="grid box high corner [m]")
+    show.add_argument("--pad", type=float, default=DEFAULT_PAD, metavar="FRAC",
+                      help=f"without --lo/--hi: pad the geometry's bounds by FRAC of their extent on each side "
+                           f"(default {DEFAULT_PAD})")
+    show.add_argument("--slice-axis", choices=tuple("xyz"), default=None,
+                      help="normal of the slice picture (default: the axis of the box's smallest extent)")
+    show.set_defaults(func=_cmd_show)
+    return parser
+
+
+def grid_box(bounds: np.ndarray, pad: float) -> tuple[np.ndarray, np.ndarray]:
+    """The geometry's bounds padded by ``pad`` of their extent on each side.
+
+    An axis on which the geometry is flat is padded by ``pad`` of the largest extent.
+    """
+    if not (np.isfinite(pad) and pad >= 0):
+        raise GridError(f"--pad must be a number >= 0, not {pad!r}")
+    lo, hi = np.asarray(bounds[0], dtype=float), np.asarray(bounds[1], dtype=float)
+    extent = hi - lo
+    largest = float(extent.max()) if extent.max() > 0 else 1.0
+    extent = np.where(extent > 0, extent, largest)
+    return lo - pad * extent, hi + pad * extent
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    import cutcell_pic as cp
+    from .visual import render_cut_cells
+
+    if (args.lo is None) != (args.hi is None):
+        raise GridError("give both --lo and --hi for the grid box, or neither (then the geometry's padded bounds)")
+    if not args.out.lower().endswith(".png"):
+        raise CutCellPicError(f"--out must name a .png file, not {args.out}")
+    geom = cp.load_geometry(args.geometry, scale=args.scale, fluid=args.fluid, mesh_size=args.mesh_size)
+    if args.lo is None:
+        lo, hi = grid_box(geom.bounds, args.pad)
+    else:
+        lo, hi = np.asarray(args.lo), np.asarray(args.hi)
+    grid = cp.Grid(lo=tuple(lo), hi=tuple(hi), shape=tuple(args.shape))
+    cells = cp.cut_cells(grid, geom)
+    print(cells.report)
+    try:
+        out = render_cut_cells(geom, cells, args.out, slice_axis=args.slice_axis)
+    except OSError as exc:
+        raise CutCellPicError(f"could not write {args.out}: {exc}") from exc
+    print(f"wrote {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit status (0 ok, 2 bad input)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CutCellPicError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INPUT_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())
