@@ -1,0 +1,554 @@
+"""Gas phase: volume-averaged incompressible Navier–Stokes with implicit drag on the cut-cell grid.
+
+    ∂ε_g/∂t + ∇·(ε_g u) = 0
+    ρ_g ε_g (∂u/∂t + u·∇u) = −ε_g ∇p + ∇·(ε_g μ ∇u) + ε_g ρ_g g + β (v_s − u)
+
+(constant gas density, as in Snider 2001 and MFiX-Exa; u is the interstitial velocity).
+Staggered (MAC) finite volumes: velocity components on the faces, pressure in the cells.
+Continuity uses the exact open face areas A·|f| and fluid volumes κV of `CutCells`; the
+viscous term sees the embedded wall at its exact distance along each grid line
+(Shortley–Weller), from ray casting the surface (`raycast`).  One step is a predictor with
+drag and the viscous diagonal implicit, then a projection whose face coefficient ε_f/a_f
+carries the predictor's denominator, so packed beds (β Δt/ρ_g ≫ 1) stay stable at the
+convective time step and the corrected field satisfies discrete continuity to round-off.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from . import _gas_kernels as K
+from .boundary import (INFLOW, OUTFLOW, WALL_SLIP, BoundaryError, Inflow, PressureOutlet, SurfaceInflow,
+                       SurfaceOutlet, Wall, box_face_patches, resolve_facets)
+from .cutcell import CutCells
+from .errors import CutCellPicError
+from .geometry import Geometry
+from .raycast import indicator_on_lines, line_crossings, wall_fraction_on_lines
+
+
+class SolverError(CutCellPicError, RuntimeError):
+    """A run that cannot go on: non-finite fields, or a time step above the stability limit."""
+
+
+@dataclass
+class GasState:
+    """The gas fields at one time: face velocities (interstitial), cell pressure, ε_g."""
+
+    u: list
+    p: np.ndarray
+    eps_g: np.ndarray
+    time: float = 0.0
+    n_steps: int = 0
+    outlet_velocity: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+@dataclass(frozen=True)
+class GasProperties:
+    """Gas density [kg/m^3] and dynamic viscosity [Pa s]; air at 20 °C by default."""
+
+    density: float = 1.205
+    viscosity: float = 1.81e-5
+
+
+def face_shape(shape, d):
+    s = list(shape)
+    s[d] += 1
+    return tuple(s)
+
+
+class GasSolver:
+    """The carrier phase on a cut-cell grid with its boundary conditions.
+
+    Parameters
+    ----------
+    cells : CutCells of the geometry
+    geom : the Geometry the cells were cut from (for wall distances and surface patches)
+    properties : GasProperties
+    gravity : (3,) [m/s^2]
+    boundaries : box-face patches (Wall, Inflow, PressureOutlet) and surface patches
+        (SurfaceInflow, SurfaceOutlet); unnamed box faces are no-slip walls
+    periodic : axes ("x", "y", "z") that wrap around (the geometry must be periodic too)
+    embedded_wall : "no-slip" or "free-slip" for the gas on the geometry's surface
+    merge_small_cells : solve one pressure per merged small-cell group (see `merge_small_cells`)
+    """
+
+    def __init__(self, cells: CutCells, geom: Geometry, properties: GasProperties = GasProperties(),
+                 gravity=(0.0, 0.0, 0.0), boundaries=(), periodic=(), embedded_wall: str = "no-slip",
+                 merge_small_cells: bool = True):
+        if embedded_wall not in ("no-slip", "free-slip"):
+            raise BoundaryError(f"embedded_wall must be 'no-slip' or 'free-slip', not {embedded_wall!r}")
+        self.cells = cells
+        self.geom = geom
+        self.grid = grid = cells.grid
+        self.rho = float(properties.density)
+        self.mu = float(properties.viscosity)
+        self.gravity = np.asarray(gravity, dtype=float)
+        self.slip_walls = embedded_wall == "free-slip"
+        self.periodic = np.array(["xyz"[d] in periodic for d in range(3)])
+        box_patches = [b for b in boundaries if isinstance(b, (Wall, Inflow, PressureOutlet))]
+        surface_patches = [b for b in boundaries if isinstance(b, (SurfaceInflow, SurfaceOutlet))]
+        for d in range(3):
+            if self.periodic[d] and any(b.face[0] == "xyz"[d] for b in box_patches):
+                raise BoundaryError(f"axis {'xyz'[d]} is periodic: its box faces take no boundary patch")
+        self.box_kind, self.box_value = box_face_patches(grid, box_patches)
+        self.spacing = np.asarray(grid.spacing)
+        self.face_areas = np.asarray(grid.face_areas)
+        self._setup_faces()
+        self._setup_stencils()
+        self._setup_pressure_unknowns(merge_small_cells)
+        self._setup_surface(surface_patches)
+        self._check_mass_balance_possible()
+        self._factors = {}
+
+    # ----------------------------------------------------------------------------- setup
+    def _setup_faces(self):
+        grid, cells = self.grid, self.cells
+        shape = grid.shape
+        self.aperture = [cells.area_fraction[d].copy() for d in range(3)]
+        for d in range(3):
+            if self.periodic[d]:
+                lo = np.take(self.aperture[d], 0, axis=d)
+                hi = np.take(self.aperture[d], -1, axis=d)
+                if np.max(np.abs(lo - hi)) > 1e-9:
+                    raise BoundaryError(f"axis {'xyz'[d]} is periodic but the geometry is not: open areas on the "
+                                        f"two box faces differ by up to {np.max(np.abs(lo - hi)):.3g}")
+        fluid = cells.volume_fraction > 0
+        self.active, self.inside, self.theta_up, self.theta_dn = [], [], [], []
+        for d in range(3):
+            coords = [grid.cell_centers(a) for a in range(3)]
+            coords[d] = grid.node_coordinates(d)
+            inside, up, dn = _node_geometry(self.geom, coords, self.periodic, grid)
+            self.inside.append(inside)
+            self.theta_up.append(tuple(up))
+            self.theta_dn.append(tuple(dn))
+            a = self.aperture[d]
+            lower = np.concatenate([np.take(fluid, [0], axis=d), fluid], axis=d)
+            upper = np.concatenate([fluid, np.take(fluid, [-1], axis=d)], axis=d)
+            act = (a > 0) & lower & upper
+            idx = [slice(None)] * 3
+            if self.periodic[d]:
+                idx[d] = -1
+                act[tuple(idx)] = False  # the last face is the first one again
+            else:
+                idx[d] = 0
+                act[tuple(idx)] = False
+                idx[d] = -1
+                act[tuple(idx)] = False
+            self.active.append(act)
+        # outflow faces on the box
+        self.outflow = []
+        for d in range(3):
+            mask = np.zeros(face_shape(shape, d), dtype=bool)
+            if not self.periodic[d]:
+                for side in range(2):
+                    idx = [slice(None)] * 3
+                    idx[d] = 0 if side == 0 else -1
+                    mask[tuple(idx)] = (self.box_kind[(d, side)] == OUTFLOW) & (np.take(self.aperture[d], idx[d], axis=d) > 0)
+            self.outflow.append(mask)
+        for (d, side), kind in self.box_kind.items():
+            if self.periodic[d]:
+                continue
+            a = np.take(self.aperture[d], 0 if side == 0 else -1, axis=d)
+            for k, name in ((INFLOW, "Inflow"), (OUTFLOW, "PressureOutlet")):
+                if (kind == k).any() and not (a[kind == k] > 0).any():
+                    raise BoundaryError(f"the {name} patch on {'xyz'[d]}{'-+'[side]} selects no open face: "
+                                        f"the geometry closes the whole patch")
+
+    def _setup_stencils(self):
+        """Neighbour tables of the velocity nodes, built once: the geometry does not move."""
+        periodic = self.periodic.astype(np.bool_)
+        box_lo = tuple(self.box_kind[(e, 0)] for e in range(3))
+        box_hi = tuple(self.box_kind[(e, 1)] for e in range(3))
+        self.stencil, self.compact = [], []
+        for d in range(3):
+            st = K.build_stencil(d, self.active[d], self.inside[d], self.aperture[d], self.theta_up[d],
+                                 self.theta_dn[d], self.grid.shape, periodic, box_lo, box_hi, self.slip_walls)
+            compact = np.full(self.active[d].size, -1, dtype=np.int64)
+            compact[st[0]] = np.arange(len(st[0]))
+            self.stencil.append(st)
+            self.compact.append(compact)
+
+    def _setup_pressure_unknowns(self, merge):
+        cells = self.cells
+        fluid = (cells.volume_fraction > 0) & ~cells.isolated
+        target = cells.merge_target if merge else np.where(fluid, np.arange(self.grid.n_cells).reshape(self.grid.shape), -1)
+        target = np.where(fluid, target, -1)
+        masters = np.unique(target[target >= 0])
+        index = np.full(self.grid.n_cells, -1, dtype=np.int64)
+        index[masters] = np.arange(len(masters))
+        self.unknown = np.where(target >= 0, index[np.maximum(target, 0)], -1).astype(np.int64)
+        self.n_unknowns = len(masters)
+
+    def _setup_surface(self, patches):
+        """Cells touched by inflow / outlet facets: area, and for outlets the distance to the wall piece."""
+        cells, geom = self.cells, self.geom
+        n = self.grid.n_cells
+        piece_cell = np.repeat(np.arange(n), np.diff(cells.facet_ptr))
+        self.surface_inflow = np.zeros(n)  # volume flux into each cell [m^3/s]
+        outlet_area = np.zeros(n)
+        outlet_p = np.zeros(n)
+        self.has_surface_outlet = False
+        for patch in patches:
+            mask = resolve_facets(geom, patch.facets)
+            pieces = mask[cells.facet_index]
+            area = np.bincount(piece_cell[pieces], weights=cells.facet_area[pieces], minlength=n)
+            if not (area > 0).any():
+                raise BoundaryError(f"{type(patch).__name__}: the selected facets lie in no fluid cell of the grid")
+            if isinstance(patch, SurfaceInflow):
+                self.surface_inflow += area * float(patch.velocity)
+            else:
+                outlet_area += area
+                outlet_p += area * float(patch.pressure)
+                self.has_surface_outlet = True
+        sel = outlet_area > 0
+        self.outlet_cells = np.flatnonzero(sel)
+        self.outlet_area = outlet_area[sel]
+        self.outlet_pressure = outlet_p[sel] / np.maximum(outlet_area[sel], 1e-300)
+        cent = cells.fluid_centroid.reshape(-1, 3)[sel]
+        wall = cells.wall_centroid.reshape(-1, 3)[sel]
+        normal = cells.wall_normal.reshape(-1, 3)[sel]
+        dist = np.abs(np.einsum("ij,ij->i", wall - cent, normal / np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]))
+        self.outlet_distance = np.maximum(dist, 0.25 * self.spacing.min())
+
+    def _check_mass_balance_possible(self):
+        inflow = self.surface_inflow.sum()
+        for (d, side), kind in self.box_kind.items():
+            if not self.periodic[d]:
+                a = np.take(self.aperture[d], 0 if side == 0 else -1, axis=d) * self.face_areas[d]
+                inflow += np.sum(a * self.box_value[(d, side)] * (kind == INFLOW))
+        has_outlet = any(m.any() for m in self.outflow) or self.has_surface_outlet
+        if inflow != 0 and not has_outlet:
+            raise BoundaryError(f"gas enters at {inflow:.4g} m^3/s but the domain has no pressure outlet: "
+                                f"add a PressureOutlet or SurfaceOutlet where it can leave")
+        self.has_pressure_reference = has_outlet
+
+    # ------------------------------------------------------------------------------ state
+    def initial_state(self, velocity=(0.0, 0.0, 0.0), pressure=0.0, eps_g=None) -> GasState:
+        shape = self.grid.shape
+        u = [np.where(self.active[d], float(velocity[d]), 0.0) for d in range(3)]
+        eps = np.ones(shape) if eps_g is None else np.asarray(eps_g, dtype=float).copy()
+        p = np.full(shape, float(pressure)) if np.isscalar(pressure) else np.asarray(pressure, dtype=float).copy()
+        state = GasState(u, p, eps, outlet_velocity=np.zeros(len(self.outlet_cells)))
+        self._apply_boundary_velocity(state.u, self._face_eps(eps))
+        return state
+
+    def _face_eps(self, eps):
+        """ε_g on the faces: κ-weighted mean of the two cells (the inner cell on box faces)."""
+        kappa = self.cells.volume_fraction
+        out = []
+        for d in range(3):
+            w = kappa * eps
+            if self.periodic[d]:
+                lo_w, lo_k = np.roll(w, 1, axis=d), np.roll(kappa, 1, axis=d)
+                num = np.concatenate([lo_w + w, np.take(lo_w + w, [0], axis=d)], axis=d)
+                den = np.concatenate([lo_k + kappa, np.take(lo_k + kappa, [0], axis=d)], axis=d)
+            else:
+                pad_w = np.concatenate([np.take(w, [0], axis=d), w, np.take(w, [-1], axis=d)], axis=d)
+                pad_k = np.concatenate([np.take(kappa, [0], axis=d), kappa, np.take(kappa, [-1], axis=d)], axis=d)
+                n = self.grid.shape[d]
+                num = np.take(pad_w, np.arange(n + 1), axis=d) + np.take(pad_w, np.arange(1, n + 2), axis=d)
+                den = np.take(pad_k, np.arange(n + 1), axis=d) + np.take(pad_k, np.arange(1, n + 2), axis=d)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                out.append(np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0))
+        return out
+
+    def _apply_boundary_velocity(self, u, eps_f):
+        """Known face velocities on box faces: walls 0, inflow U/ε_g into the domain."""
+        for d in range(3):
+            if self.periodic[d]:
+                continue
+            for side in range(2):
+                idx = [slice(None)] * 3
+                idx[d] = 0 if side == 0 else -1
+                idx = tuple(idx)
+                kind = self.box_kind[(d, side)]
+                inflow = (kind == INFLOW) & (self.aperture[d][idx] > 0)
+                sign = 1.0 if side == 0 else -1.0
+                face = u[d][idx]
+                face[~self.outflow[d][idx]] = 0.0
+                face[inflow] = sign * self.box_value[(d, side)][inflow] / eps_f[d][idx][inflow]
+                u[d][idx] = face
+
+    # ------------------------------------------------------------------------------- step
+    def stable_time_step(self, state: GasState, cfl: float = 0.5, dt_max: float = np.inf) -> float:
+        """Stability limit of the explicit advection, times ``cfl`` (capped by ``dt_max``).
+
+        Upwinded faces (cell Péclet number Pe = ρ|u|h/μ ≥ 2) need Δt ≤ h/|u|; centrally
+        differenced ones, with the implicit viscous term, Δt ≤ 2ν/u² = (2/Pe) h/|u|.
+        """
+        nu = self.mu / self.rho
+        limit = np.inf
+        for d in range(3):
+            speed = np.abs(state.u[d])
+            fast = float(speed.max()) if speed.size else 0.0
+            if fast == 0.0:
+                continue
+            h = self.spacing[d]
+            with np.errstate(divide="ignore"):
+                per_face = np.where(speed > 0, (h / speed) * np.maximum(1.0, 2.0 * nu / (speed * h)), np.inf)
+            limit = min(limit, float(per_face.min()))
+        return min(dt_max, cfl * limit)
+
+    def step(self, state: GasState, dt: float, eps_g=None, beta=None, v_s=None) -> dict:
+        """Advance the gas by ``dt``.
+
+        ``eps_g`` (cells) is the new gas fraction (default: unchanged); ``beta`` and ``v_s`` are
+        tuples of three face arrays (drag coefficient [kg/m^3/s] and solids velocity), default 0.
+        Returns statistics (continuity residual, pressure-solve share).  Raises `SolverError`
+        for a time step above the convective limit or a non-finite result.
+        """
+        limit = self.stable_time_step(state, cfl=1.0)
+        if dt > limit * (1 + 1e-9):
+            raise SolverError(f"time step {dt:.4g} s exceeds the convective stability limit {limit:.4g} s "
+                              f"(advection at the fastest face) at t = {state.time:.6g} s")
+        shape = self.grid.shape
+        eps_new = state.eps_g if eps_g is None else np.asarray(eps_g, dtype=float)
+        eps_f = self._face_eps(eps_new)
+        zeros = [np.zeros(face_shape(shape, d)) for d in range(3)]
+        beta = zeros if beta is None else [np.asarray(b, dtype=float) for b in beta]
+        v_s = zeros if v_s is None else [np.asarray(v, dtype=float) for v in v_s]
+        u_star = [state.u[d].copy() for d in range(3)]
+        a_face = [np.zeros(face_shape(shape, d)) for d in range(3)]
+        momentum_seconds = 0.0
+        for d in range(3):
+            momentum_seconds += self._predict_component(d, state, u_star[d], a_face[d], eps_f[d], beta[d], v_s[d], dt)
+        self._apply_boundary_velocity(u_star, eps_f)
+        out_coef = self._predict_outflow(state, u_star, a_face, eps_f, beta, dt)
+        coef = [np.zeros(face_shape(shape, d)) for d in range(3)]
+        periodic = self.periodic.astype(np.bool_)
+        for d in range(3):
+            with np.errstate(invalid="ignore", divide="ignore"):
+                coef[d] = np.where(self.active[d] | self.outflow[d], eps_f[d] / np.where(a_face[d] > 0, a_face[d], 1.0), 0.0)
+            if self.periodic[d]:
+                _copy_first_face_to_last(u_star[d], d)
+                _copy_first_face_to_last(coef[d], d)
+                _copy_first_face_to_last(eps_f[d], d)
+        source = (-self.cells.fluid_volume * (eps_new - state.eps_g) / dt).ravel() + self.surface_inflow
+        outlet = self._predict_surface_outlets(state, eps_new, beta, dt)
+        dp, info = self._solve_pressure(u_star, coef, eps_f, out_coef, source.reshape(shape), outlet)
+        for d in range(3):
+            mask = self.active[d] | self.outflow[d]
+            K.correct_velocity(d, state.u[d], u_star[d], coef[d], mask, dp, self.spacing, periodic)
+            state.u[d][~(mask | _known(self, d))] = 0.0
+            known = _known(self, d) & ~self.outflow[d]
+            state.u[d][known] = u_star[d][known]
+            if self.periodic[d]:
+                _copy_first_face_to_last(state.u[d], d)
+        if len(self.outlet_cells):
+            out_u_star, out_coef, _ = outlet
+            state.outlet_velocity = out_u_star + out_coef * dp.ravel()[self.outlet_cells] / self.outlet_distance
+        state.p += dp
+        state.eps_g = eps_new.copy()
+        state.time += dt
+        state.n_steps += 1
+        self._check_finite(state)
+        info["momentum_seconds"] = momentum_seconds
+        info["continuity_residual"] = self.continuity_residual(state, source.reshape(shape), eps_f)
+        info["dt"] = dt
+        return info
+
+    def _predict_component(self, d, state, u_star_d, a_face_d, eps_f_d, beta_d, v_s_d, dt) -> float:
+        """Solve the implicit momentum equations of component d; returns the seconds it took."""
+        import time
+
+        t0 = time.perf_counter()
+        nodes, nb, kind, dist, trans, cell_lo, cell_hi = self.stencil[d]
+        n = len(nodes)
+        if n == 0:
+            return 0.0
+        rows = np.empty(6 * n, dtype=np.int64)
+        cols = np.empty(6 * n, dtype=np.int64)
+        vals = np.empty(6 * n)
+        diag = np.empty(n)
+        rhs = np.empty(n)
+        m = K.momentum_system(d, nodes, nb, kind, dist, trans, cell_lo, cell_hi, self.compact[d], state.u[d],
+                              state.u[0], state.u[1], state.u[2], eps_f_d, beta_d, v_s_d, state.p, self.spacing,
+                              self.rho, self.mu, float(self.gravity[d]), float(dt), rows, cols, vals, diag, rhs)
+        matrix = sp.csc_matrix((np.concatenate([vals[:m], diag]),
+                                (np.concatenate([rows[:m], np.arange(n)]), np.concatenate([cols[:m], np.arange(n)]))),
+                               shape=(n, n))
+        solution = self._factor(("momentum", d), matrix).solve(rhs) if m else rhs / diag
+        u_star_d.reshape(-1)[nodes] = solution
+        # the projection sees inertia and drag (both diagonal), not the viscous operator: an
+        # incremental projection, stable for any Δt (a viscous diagonal there would make it SIMPLE)
+        a_face_d.reshape(-1)[nodes] = (self.rho * eps_f_d / dt + beta_d).reshape(-1)[nodes]
+        return time.perf_counter() - t0
+
+    def _predict_outflow(self, state, u_star, a_face, eps_f, beta, dt):
+        """Box outlet faces: inertia, drag and the pressure drop to the outlet; returns their ε/a by face."""
+        out_coef = {}
+        for d in range(3):
+            if self.periodic[d]:
+                continue
+            for side in range(2):
+                idx = [slice(None)] * 3
+                idx[d] = 0 if side == 0 else -1
+                idx = tuple(idx)
+                mask = self.outflow[d][idx]
+                p_in = np.take(state.p, 0 if side == 0 else -1, axis=d)
+                p_out = self.box_value[(d, side)]
+                e = eps_f[d][idx]
+                a = self.rho * e / dt + beta[d][idx]
+                grad = (p_in - p_out) / (0.5 * self.spacing[d]) * (1.0 if side == 0 else -1.0)
+                face = u_star[d][idx]
+                face[mask] = ((self.rho * e / dt * state.u[d][idx] - e * grad + e * self.rho * self.gravity[d]) / a)[mask]
+                u_star[d][idx] = face
+                af = a_face[d][idx]
+                af[mask] = a[mask]
+                a_face[d][idx] = af
+                out_coef[(d, side)] = np.where(mask, e / a, 0.0)
+        return out_coef
+
+    def _predict_surface_outlets(self, state, eps_new, beta, dt):
+        """Virtual faces at outlet facets, outward velocity u: ρ ε du/dt = ε (p_c − p_out)/δ − β u.
+
+        Returns (u*, ε/a, ε) per outlet cell; the corrected u = u* + (ε/a) p'_c / δ.
+        """
+        e = eps_new.ravel()[self.outlet_cells]
+        b = (sum(_cell_mean(beta[d], d) for d in range(3)) / 3.0).ravel()[self.outlet_cells]
+        a = self.rho * e / dt + b
+        p_c = state.p.ravel()[self.outlet_cells]
+        u_star = (self.rho * e / dt * state.outlet_velocity + e * (p_c - self.outlet_pressure) / self.outlet_distance) / a
+        return u_star, e / a, e
+
+    def _solve_pressure(self, u_star, coef, eps_f, out_coef, source, outlet):
+        import time
+
+        n = self.n_unknowns
+        max_entries = 12 * self.grid.n_cells + 8
+        rows = np.zeros(max_entries, dtype=np.int64)
+        cols = np.zeros(max_entries, dtype=np.int64)
+        vals = np.zeros(max_entries)
+        rhs = np.zeros(n)
+        shape = self.grid.shape
+        out_lo, out_hi, coef_lo, coef_hi = [], [], [], []
+        for d in range(3):
+            tshape = tuple(shape[a] for a in range(3) if a != d)
+            for side, masks, coefs in ((0, out_lo, coef_lo), (1, out_hi, coef_hi)):
+                if self.periodic[d]:
+                    masks.append(np.zeros(tshape, dtype=np.bool_))
+                    coefs.append(np.zeros(tshape))
+                else:
+                    masks.append(np.take(self.outflow[d], 0 if side == 0 else -1, axis=d).copy())
+                    coefs.append(out_coef[(d, side)])
+        t0 = time.perf_counter()
+        n_entries = K.assemble_pressure(self.unknown, self.cells.volume_fraction, self.aperture[0], self.aperture[1],
+                                        self.aperture[2], eps_f[0], eps_f[1], eps_f[2], coef[0], coef[1], coef[2],
+                                        u_star[0], u_star[1], u_star[2], self.spacing, self.face_areas,
+                                        self.periodic.astype(np.bool_), tuple(out_lo), tuple(out_hi),
+                                        tuple(coef_lo), tuple(coef_hi), source, rows, cols, vals, rhs)
+        rows, cols, vals = rows[:n_entries], cols[:n_entries], vals[:n_entries]
+        if len(self.outlet_cells):
+            out_u_star, out_coef, out_eps = outlet
+            r = self.unknown.ravel()[self.outlet_cells]
+            rows = np.concatenate([rows, r])
+            cols = np.concatenate([cols, r])
+            vals = np.concatenate([vals, self.outlet_area * out_eps * out_coef / self.outlet_distance])
+            np.subtract.at(rhs, r, self.outlet_area * out_eps * out_u_star)
+        if not self.has_pressure_reference:  # closed or periodic: pin p' = 0 in the first unknown
+            keep = rows != 0
+            rows, cols, vals = np.append(rows[keep], 0), np.append(cols[keep], 0), np.append(vals[keep], 1.0)
+            rhs[0] = 0.0
+        matrix = sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
+        t1 = time.perf_counter()
+        x = self._factor("pressure", matrix).solve(rhs)
+        t2 = time.perf_counter()
+        dp = np.where(self.unknown >= 0, x[np.maximum(self.unknown, 0)], 0.0)
+        return dp, {"assembly_seconds": t1 - t0, "solve_seconds": t2 - t1}
+
+    def _factor(self, name, matrix):
+        """Sparse LU of ``matrix``, reused while the matrix is unchanged (constant ε_g, β and Δt)."""
+        key = (matrix.indptr.tobytes(), matrix.indices.tobytes(), matrix.data.tobytes())
+        cached = self._factors.get(name)
+        if cached is None or cached[0] != key:
+            cached = (key, spla.splu(matrix))
+            self._factors[name] = cached
+        return cached[1]
+
+    # ------------------------------------------------------------------------- diagnostics
+    def continuity_residual(self, state: GasState, source: np.ndarray, eps_f) -> float:
+        """max_c |Σ_f A|f| ε_f u_f,out − source_c| / Σ |flux| over the pressure unknowns."""
+        net = np.zeros(self.grid.shape)
+        scale = np.zeros(self.grid.shape)
+        for d in range(3):
+            flux = self.aperture[d] * self.face_areas[d] * eps_f[d] * state.u[d]
+            hi = np.take(flux, np.arange(1, self.grid.shape[d] + 1), axis=d)
+            lo = np.take(flux, np.arange(0, self.grid.shape[d]), axis=d)
+            net += hi - lo
+            scale += np.abs(hi) + np.abs(lo)
+        if len(self.outlet_cells):
+            np.add.at(net.reshape(-1), self.outlet_cells,
+                      self.outlet_area * state.eps_g.ravel()[self.outlet_cells] * state.outlet_velocity)
+        net -= source
+        group = np.zeros(self.n_unknowns)
+        total = np.zeros(self.n_unknowns)
+        fluid = self.unknown >= 0
+        np.add.at(group, self.unknown[fluid], net[fluid])
+        np.add.at(total, self.unknown[fluid], scale[fluid])
+        ref = max(float(total.max()) if total.size else 0.0, 1e-300)
+        return float(np.max(np.abs(group)) / ref) if group.size else 0.0
+
+    def _check_finite(self, state: GasState):
+        for name, arr in (("u_x", state.u[0]), ("u_y", state.u[1]), ("u_z", state.u[2]), ("p", state.p)):
+            bad = ~np.isfinite(arr)
+            if bad.any():
+                where = tuple(int(v) for v in np.argwhere(bad)[0])
+                raise SolverError(f"gas field {name} is not finite at index {where} at t = {state.time:.6g} s "
+                                  f"(step {state.n_steps})")
+
+    def flow_rate(self, state: GasState, axis: int, index: int) -> float:
+        """Gas volume flow Σ A|f| ε_f u_f through the plane of ``axis``-faces number ``index`` [m^3/s]."""
+        eps_f = self._face_eps(state.eps_g)[axis]
+        flux = self.aperture[axis] * self.face_areas[axis] * eps_f * state.u[axis]
+        return float(np.take(flux, index, axis=axis).sum())
+
+
+
+def _cell_mean(face_array, d):
+    n = face_array.shape[d] - 1
+    return 0.5 * (np.take(face_array, np.arange(n), axis=d) + np.take(face_array, np.arange(1, n + 1), axis=d))
+
+
+def _known(solver, d):
+    """Box faces with a known or outflow velocity (not periodic)."""
+    mask = np.zeros(solver.active[d].shape, dtype=bool)
+    if not solver.periodic[d]:
+        idx = [slice(None)] * 3
+        idx[d] = 0
+        mask[tuple(idx)] = True
+        idx[d] = -1
+        mask[tuple(idx)] = True
+    return mask
+
+
+def _copy_first_face_to_last(a, d):
+    idx_last = [slice(None)] * 3
+    idx_last[d] = -1
+    idx_first = [slice(None)] * 3
+    idx_first[d] = 0
+    a[tuple(idx_last)] = a[tuple(idx_first)]
+
+
+def _node_geometry(geom, coords, periodic, grid):
+    """Fluid flag and wall fractions (up/down along each axis) at the nodes ``coords`` (3 arrays)."""
+    shape = tuple(len(c) for c in coords)
+    up, dn = [], []
+    inside = None
+    for e in range(3):
+        ua, va = (e + 1) % 3, (e + 2) % 3
+        ptr, pos, sgn = line_crossings(geom.triangles, geom.normals, e, coords[ua], coords[va])
+        period = (grid.hi[e] - grid.lo[e]) if periodic[e] else 0.0
+        along = coords[e]
+        u_, d_ = wall_fraction_on_lines(ptr, pos, along, period)
+        order = [(ua, va, e).index(a) for a in range(3)]
+        up.append(np.ascontiguousarray(u_.reshape(len(coords[ua]), len(coords[va]), len(along)).transpose(order)))
+        dn.append(np.ascontiguousarray(d_.reshape(len(coords[ua]), len(coords[va]), len(along)).transpose(order)))
+        if e == 2:
+            ind = indicator_on_lines(ptr, pos, sgn, along, geom.fluid_at_infinity)
+            inside = np.ascontiguousarray(ind.reshape(len(coords[ua]), len(coords[va]), len(along)).transpose(order)) > 0.5
+    assert inside.shape == shape
+    return inside, up, dn
