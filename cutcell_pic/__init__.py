@@ -7,6 +7,9 @@ from .errors import CutCellPicError, GeometryError, GridError
 from .geometry import Geometry, Part, combine, load_geometry, surface_geometry
 from .grid import Grid
 from .cutcell import COVERED, CUT, REGULAR, CutCells, cut_cells, merge_small_cells, staircase_cells
+from .boundary import (BoundaryError, Inflow, PressureOutlet, SurfaceInflow, SurfaceOutlet, Wall,
+                       select_facets)
+from .gas import GasProperties, GasSolver, GasState, SolverError
 
 __version__ = "0.1.0"
 
@@ -14,4 +17,6 @@ __all__ = [
     "CutCellPicError", "GeometryError", "GridError",
     "Geometry", "Part", "combine", "load_geometry", "surface_geometry",
     "Grid", "CutCells", "cut_cells", "merge_small_cells", "staircase_cells", "COVERED", "CUT", "REGULAR",
+    "BoundaryError", "Wall", "Inflow", "PressureOutlet", "SurfaceInflow", "SurfaceOutlet", "select_facets",
+    "GasProperties", "GasSolver", "GasState", "SolverError",
 ]

@@ -276,39 +276,46 @@ def clip_surface(triangles, normals, planes_x, planes_y, planes_z):
 
 
 @njit(cache=True)
-def count_wall_sheets(piece_ptr, piece_facet, facet_neighbors):
-    """Connected wall sheets per cell: pieces whose facets share a mesh edge belong to one sheet.
+def count_wall_sheets(piece_ptr, piece_facet, facet_vertices):
+    """Connected wall sheets per cell: pieces whose facets share a mesh vertex belong to one sheet.
 
     ``piece_ptr`` is the CSR pointer (cell -> pieces), ``piece_facet`` the facet of each piece,
-    ``facet_neighbors`` (F, 3) the edge-adjacent facets (-1 where none).
+    ``facet_vertices`` (F, 3) the facets' corner indices in a shared vertex numbering.  A shared
+    vertex (not only a shared edge) joins two pieces, so a surface stays one sheet across a
+    T-junction whose zero-area closing facet was dropped.  The two faces of a thin plate share
+    no vertex inside the cell and count as two.  Per cell, the pieces' corners are sorted by
+    vertex index and equal neighbours are joined (union-find): O(m log m) for m pieces.
     """
     n_cells = piece_ptr.shape[0] - 1
     sheets = np.zeros(n_cells, dtype=np.int32)
     parent = np.empty(64, dtype=np.int64)
+    corner = np.empty(3 * 64, dtype=np.int64)
     for c in range(n_cells):
         a = piece_ptr[c]
-        b = piece_ptr[c + 1]
-        m = b - a
+        m = piece_ptr[c + 1] - a
         if m == 0:
             continue
         if m > parent.shape[0]:
             parent = np.empty(2 * m, dtype=np.int64)
+            corner = np.empty(6 * m, dtype=np.int64)
         for u in range(m):
             parent[u] = u
-        for u in range(m):
-            fu = piece_facet[a + u]
-            for v in range(u + 1, m):
-                fv = piece_facet[a + v]
-                if (facet_neighbors[fu, 0] == fv or facet_neighbors[fu, 1] == fv
-                        or facet_neighbors[fu, 2] == fv):
-                    ru = u
-                    while parent[ru] != ru:
-                        ru = parent[ru]
-                    rv = v
-                    while parent[rv] != rv:
-                        rv = parent[rv]
-                    if ru != rv:
-                        parent[max(ru, rv)] = min(ru, rv)
+            for p in range(3):
+                corner[3 * u + p] = facet_vertices[piece_facet[a + u], p]
+        order = np.argsort(corner[:3 * m])
+        for t in range(1, 3 * m):
+            if corner[order[t]] != corner[order[t - 1]]:
+                continue
+            ru = order[t] // 3
+            rv = order[t - 1] // 3
+            while parent[ru] != ru:  # roots, halving the paths on the way
+                parent[ru] = parent[parent[ru]]
+                ru = parent[ru]
+            while parent[rv] != rv:
+                parent[rv] = parent[parent[rv]]
+                rv = parent[rv]
+            if ru != rv:
+                parent[max(ru, rv)] = min(ru, rv)
         count = 0
         for u in range(m):
             if parent[u] == u:

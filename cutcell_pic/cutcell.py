@@ -24,7 +24,7 @@ from numba import njit
 
 from ._clip import clip_surface, count_wall_sheets
 from .errors import GeometryError, GridError
-from .geometry import Geometry
+from .geometry import Geometry, format_vector
 from .grid import Grid
 
 log = logging.getLogger(__name__)
@@ -33,6 +33,7 @@ COVERED, CUT, REGULAR = 0, 1, 2
 SNAP = 1e-13  # fractions this close to 0 or 1 are round-off of an exact 0 or 1
 AXIS_VOLUME_TOL = 1e-9  # disagreement of the three axis volumes (in cell volumes) that means an open surface
 DEFAULT_SMALL_CELL_THRESHOLD = 0.5
+MIN_FLUID_CELLS = 0.5  # less fluid than this many cell volumes in the whole grid cannot be resolved
 
 
 @dataclass(frozen=True)
@@ -115,7 +116,8 @@ def cut_cells(grid: Grid, geom: Geometry, small_cell_threshold: float = DEFAULT_
 
     The fluid is the inside of the vessels minus the obstacles, clipped to the grid box.
     Raises `GeometryError` for overlapping bodies or an open surface, and `GridError` when the
-    geometry misses the grid or leaves no fluid cell (with a hint about units).
+    geometry misses the grid, encloses it without a facet inside, or leaves less than half a cell
+    volume of fluid in it (a geometry that small cannot be resolved: with a hint about units).
     """
     if not isinstance(geom, Geometry):
         raise GeometryError(f"cut_cells needs a Geometry (from load_geometry), not {type(geom).__name__}")
@@ -125,11 +127,15 @@ def cut_cells(grid: Grid, geom: Geometry, small_cell_threshold: float = DEFAULT_
         geom.triangles, geom.normals, planes[0], planes[1], planes[2])
 
     if len(rec_cell) == 0:
-        inside = "all fluid" if geom.fluid_at_infinity + s_x[:, 0, 0].sum() / grid.face_areas[0] > 0.5 else "all solid"
-        raise GridError(f"no facet of the geometry lies inside the grid box, which is therefore {inside}: "
-                        f"the geometry misses the grid (surface spans {np.array2string(geom.bounds[0], precision=4)} .. "
-                        f"{np.array2string(geom.bounds[1], precision=4)} m, grid {grid.lo} .. {grid.hi} m)"
-                        f"{_units_hint(grid, geom)}")
+        # with no facet in the box, the x-face at the grid's low end sees only the pieces beyond
+        # the box: their sum is the winding number of the whole box (0: outside every body)
+        winding = s_x[:, 0, 0].sum() / grid.face_areas[0]
+        state = "all fluid" if geom.fluid_at_infinity + winding > 0.5 else "all solid"
+        where = ("lies entirely inside the geometry" if abs(winding) > 0.5
+                 else "lies entirely outside the geometry: the geometry misses the grid")
+        raise GridError(f"no facet of the geometry lies inside the grid box: the grid {where}, and is {state} "
+                        f"(surface spans {format_vector(geom.bounds[0])} .. {format_vector(geom.bounds[1])} m, "
+                        f"grid {format_vector(grid.lo)} .. {format_vector(grid.hi)} m){_units_hint(grid, geom)}")
     h = grid.spacing
     face_full = grid.face_areas
     open_area = []
@@ -174,10 +180,11 @@ def cut_cells(grid: Grid, geom: Geometry, small_cell_threshold: float = DEFAULT_
     np.cumsum(np.bincount(rec_cell, minlength=grid.n_cells), out=facet_ptr[1:])
     facet_index = rec_facet[order]
     facet_area = rec_area[order]
-    sheets = count_wall_sheets(facet_ptr, facet_index, geom.facet_neighbors).reshape(grid.shape)
+    sheets = count_wall_sheets(facet_ptr, facet_index, geom.facet_vertices).reshape(grid.shape)
 
-    if not np.any(kappa > 0):
-        raise GridError(_no_fluid_message(grid, geom))
+    filled = float(kappa.sum())
+    if filled < MIN_FLUID_CELLS:  # too little fluid to resolve: a geometry in the wrong units, or inside out
+        raise GridError(_no_fluid_message(grid, geom, filled))
     merge_target, isolated, merge_report = merge_small_cells(kappa, fractions, wall_normal, small_cell_threshold)
     report = (f"cut cells on {grid}: {int((cell_type == REGULAR).sum())} regular, {int((cell_type == CUT).sum())} cut, "
               f"{int((cell_type == COVERED).sum())} covered; {int((sheets >= 2).sum())} cells cut by two or more "
@@ -211,10 +218,11 @@ def _units_hint(grid: Grid, geom: Geometry) -> str:
     return ""
 
 
-def _no_fluid_message(grid: Grid, geom: Geometry) -> str:
+def _no_fluid_message(grid: Grid, geom: Geometry, filled: float) -> str:
     lo, hi = geom.bounds
-    return (f"no cell of {grid} holds fluid: the surface spans {np.array2string(lo, precision=4)} .. "
-            f"{np.array2string(hi, precision=4)} m (cells are {np.array2string(np.asarray(grid.spacing), precision=4)} m)"
+    return (f"the fluid fills only {filled:.3g} cell volumes of the grid {grid}, too little to resolve: "
+            f"the surface spans {format_vector(lo)} .. {format_vector(hi)} m (size {format_vector(hi - lo)} m), "
+            f"the cells are {format_vector(grid.spacing)} m"
             f"{_units_hint(grid, geom) or '. Is the fluid side right (fluid=inside for a vessel, outside for an obstacle)?'}")
 
 
@@ -332,7 +340,7 @@ def staircase_cells(grid: Grid, geom: Geometry) -> CutCells:
                           grid.cell_centers(2), geom.fluid_at_infinity)
     kappa = (inside > 0.5).astype(float)
     if not kappa.any():
-        raise GridError(_no_fluid_message(grid, geom))
+        raise GridError(_no_fluid_message(grid, geom, 0.0))
     face_full = grid.face_areas
     padded = np.pad(kappa, 1)
     fractions = []

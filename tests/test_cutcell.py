@@ -221,7 +221,7 @@ def test_open_surface_built_by_hand_is_detected_by_the_axis_volumes():
     geom = mesh_geometry(mesh)
     keep = np.ones(geom.n_facets, bool)
     keep[17] = False
-    holed = cp.Geometry(geom.triangles[keep], geom.normals[keep], geom.facet_neighbors[keep], geom.facet_tag[keep],
+    holed = cp.Geometry(geom.triangles[keep], geom.normals[keep], geom.facet_vertices[keep], geom.facet_tag[keep],
                         geom.tag_names, geom.parts, geom.fluid_at_infinity)
     with pytest.raises(cp.GeometryError, match="not closed"):
         cp.cut_cells(cp.Grid((-0.5,) * 3, (0.5,) * 3, (6, 6, 6)), holed)

@@ -1,8 +1,7 @@
 """End-to-end checks of the geometry loader: STL/OBJ/PLY (trimesh), gmsh CAD, meshio meshes, bad input.
 
 Every test writes its own small files to ``tmp_path`` and asserts numbers (volumes, areas,
-normals, facet counts, tags, error messages).  Known bugs are strict xfails, so they turn
-into failures as soon as the library is fixed and the mark can go.
+normals, facet counts, tags, error messages).
 """
 
 from __future__ import annotations
@@ -55,14 +54,21 @@ def assert_consistent(geom):
     np.testing.assert_allclose(geom.normals, unit_cross_normals(geom.triangles), atol=1e-9)
 
 
-def assert_closed_neighbors(geom):
-    """Every facet of a closed surface has three edge neighbours, and the relation is symmetric."""
-    nb = geom.facet_neighbors
-    assert nb.shape == (geom.n_facets, 3)
-    assert np.all(nb >= 0)
-    for f in range(geom.n_facets):
-        for g in nb[f]:
-            assert f in nb[g]
+def assert_closed_vertices(geom):
+    """facet_vertices numbers the corners consistently (one index, one point, and the other way round),
+    and on a closed, consistently wound surface every edge is run once each way."""
+    fv = geom.facet_vertices
+    assert fv.shape == (geom.n_facets, 3) and fv.dtype == np.int64 and fv.min() >= 0
+    pos = np.full((fv.max() + 1, 3), np.nan)
+    pos[fv.ravel()] = geom.triangles.reshape(-1, 3)
+    np.testing.assert_array_equal(pos[fv], geom.triangles)
+    used = np.unique(fv)
+    assert len(np.unique(pos[used], axis=0)) == len(used)
+    directed = np.concatenate([fv[:, [0, 1]], fv[:, [1, 2]], fv[:, [2, 0]]])
+    _, counts = np.unique(directed, axis=0, return_counts=True)
+    assert np.all(counts == 1)
+    _, counts = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)
+    assert np.all(counts == 2)
 
 
 def open_edge_count(faces):
@@ -77,6 +83,11 @@ def gmsh_session():
     gmsh.initialize(readConfigFiles=False)
     gmsh.option.setNumber("General.Terminal", 0)
     return gmsh
+
+
+def _garbage(path):
+    path.write_bytes(b"hello\n")
+    return path
 
 
 def kuhn_cube_tets():
@@ -132,7 +143,7 @@ def test_trimesh_formats_volume_area_outward(tmp_path, fname, kw, shape):
         assert rel(g.enclosed_fluid_volume, 0.125) < 1e-12
         assert rel(g.area, 2 * (0.125 + 0.25 + 0.5)) < 1e-12
     assert_consistent(g)
-    assert_closed_neighbors(g)
+    assert_closed_vertices(g)
     assert np.all(outward_dots(g, mesh.vertices.mean(axis=0)) > 0)
     assert g.fluid_at_infinity == 0.0
     assert g.tag_names == (path.stem,)
@@ -183,6 +194,14 @@ def test_fully_inverted_winding_is_fixed(tmp_path):
     assert np.all(outward_dots(o, mesh.vertices.mean(axis=0)) < 0)
 
 
+def test_inverted_body_far_from_the_origin():
+    """A unit sphere 1e6 m from the origin, written inside out: oriented by its own centred volume."""
+    m = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    g = cp.surface_geometry(m.vertices + 1e6, m.faces[:, ::-1])
+    assert np.all(outward_dots(g, (1e6, 1e6, 1e6)) > 0)
+    assert rel(g.enclosed_fluid_volume, m.volume) < 1e-9
+
+
 def test_scale_multiplies_coordinates(tmp_path):
     mesh = icosphere(radius=50.0, centre=(10.0, 20.0, 30.0))  # "millimetres"
     mesh.export(tmp_path / "mm.stl", file_type="stl_ascii")
@@ -194,6 +213,39 @@ def test_scale_multiplies_coordinates(tmp_path):
     np.testing.assert_allclose(gm.triangles, g1.triangles * 1e-3, rtol=1e-15, atol=0)
     np.testing.assert_allclose(gm.bounds, mesh.bounds * 1e-3, rtol=1e-12)
     np.testing.assert_allclose(gm.normals, g1.normals, atol=1e-12)
+
+
+def test_nanometre_scale_loads(tmp_path):
+    """Vertices merge relative to the model size: a unit sphere scaled to 1e-8 m keeps all its vertices."""
+    m = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    m.export(tmp_path / "unit.stl")
+    on_disk = trimesh.load(tmp_path / "unit.stl", force="mesh")
+    g = cp.load_geometry(tmp_path / "unit.stl", scale=1e-8)
+    assert g.n_facets == len(m.faces)
+    assert len(np.unique(g.facet_vertices)) == len(m.vertices)
+    assert rel(g.enclosed_fluid_volume, on_disk.volume * 1e-24) < 1e-12
+    assert_consistent(g)
+    assert_closed_vertices(g)
+
+
+@pytest.mark.parametrize("size", [1e-8, 1.0, 1e5])
+def test_merge_tolerance_is_relative(size):
+    """A corner written twice 1e-12 of the model size apart is one vertex; 1e-6 apart it is a hole, at any size."""
+    b = trimesh.creation.box(extents=(2.0, 1.0, 1.0))
+    V, F = b.vertices * size, b.faces.copy()
+    corner = F[0, 0]
+    for offset, closed in ((1e-12, True), (1e-6, False)):
+        W = np.vstack([V, V[corner] + offset * 2.0 * size * np.array([1.0, -0.5, 0.25])])
+        G = F.copy()
+        G[0, 0] = len(V)  # one facet uses the copy
+        if closed:
+            g = cp.surface_geometry(W, G)
+            assert g.n_facets == 12 and len(np.unique(g.facet_vertices)) == 8
+            np.testing.assert_array_equal(g.triangles[0, 0], V[corner])  # the first copy's coordinates stay
+            assert rel(g.enclosed_fluid_volume, 2.0 * size ** 3) < 1e-9
+        else:
+            with pytest.raises(cp.GeometryError, match="open"):
+                cp.surface_geometry(W, G)
 
 
 # ----------------------------------------------------------------------------- degenerate facets
@@ -235,12 +287,14 @@ def test_degenerate_collinear_facet_is_dropped(tmp_path):
         assert len(g.facet_tag) == g.n_facets
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: dropping a degenerate facet leaves -1 in facet_neighbors of its three "
-                   "neighbours (the T-junction is not re-linked), so cut_cells counts two wall sheets in a cell "
-                   "of a plain closed box")
 def test_degenerate_facet_drop_keeps_surface_connected():
+    """The facets around the dropped T-junction facet share vertices, so the wall stays one sheet in every cell."""
     V, F = box_with_exact_degenerate_facet()
     g = cp.surface_geometry(V, F)
+    a, c, m = F[-1]  # the dropped facet's corners keep their (merged) numbers in the facets around it
+    fv = g.facet_vertices
+    assert {a, c, m} <= set(fv.ravel()) and fv.max() == len(V) - 1
+    assert sum(1 for f in fv if {a, c} <= set(f)) == 1  # the long edge a-c is left with one facet
     grid = cp.Grid((-1.5,) * 3, (1.5,) * 3, (3, 3, 3))
     cc = cp.cut_cells(grid, g)
     assert cc.volume_fraction.sum() * grid.cell_volume == pytest.approx(8.0, rel=1e-12)
@@ -262,19 +316,24 @@ def test_rounding_sliver_keeps_volume():
     assert np.all(np.isfinite(g.normals))
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a facet with a repeated vertex index (a, b, b) is not dropped before the "
-                   "closedness check; the loader rejects a closed mesh with '1 open (boundary) edges'")
 def test_repeated_vertex_facet_is_dropped():
+    """(a, b, b) runs edge a-b there and back: topologically empty, dropped before the closedness check."""
     m = icosphere()
     a, b = m.faces[0, 0], m.faces[0, 1]
-    F = np.vstack([m.faces, [[a, b, b]]])
-    g = cp.surface_geometry(m.vertices, F)
+    F = np.vstack([m.faces, [[a, b, b]], [[a, a, a]]])
+    tags = np.r_[np.zeros(len(m.faces)), 1, 1]
+    g = cp.surface_geometry(m.vertices, F, facet_tag=tags, tag_names=("sphere", "junk"))
     assert g.n_facets == len(m.faces)
     assert rel(g.enclosed_fluid_volume, m.volume) < 1e-12
+    assert np.all(g.facet_tag == 0)  # tags stay with their facets
+    assert_closed_vertices(g)
+
+    # a repeated corner that appears only once vertices are merged: b's copy lies 1e-13 away
+    V = np.vstack([m.vertices, m.vertices[b] + 1e-13])
+    g = cp.surface_geometry(V, np.vstack([m.faces, [[a, b, len(V) - 1]]]))
+    assert g.n_facets == len(m.faces)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: fix_normals(multibody=True) turns a correctly inward cavity outward: "
-                   "a solid-with-void file gets V_outer + V_inner, and cut_cells then reports 'bodies overlap'")
 def test_cavity_in_one_file_keeps_its_orientation(tmp_path):
     outer = icosphere(radius=0.05, centre=(0, 0, 0))
     inner = icosphere(radius=0.02, subdivisions=1, centre=(0, 0, 0))
@@ -285,6 +344,44 @@ def test_cavity_in_one_file_keeps_its_orientation(tmp_path):
     shell.export(tmp_path / "shell.stl", file_type="stl_ascii")
     g = cp.load_geometry(tmp_path / "shell.stl")
     assert rel(g.enclosed_fluid_volume, expected) < 1e-12
+    cavity = slice(len(outer.faces), None)
+    assert np.all(outward_dots(g, (0, 0, 0))[cavity] < 0)  # the cavity's normals point out of the fluid
+    grid = cp.Grid((-0.06,) * 3, (0.06,) * 3, (9, 9, 9))
+    cc = cp.cut_cells(grid, g)
+    assert rel(cc.fluid_volume.sum(), expected) < 1e-10
+
+    # the same file with the cavity written outward, as many exporters do: still a cavity
+    trimesh.util.concatenate([outer, icosphere(radius=0.02, subdivisions=1, centre=(0, 0, 0))]).export(
+        tmp_path / "shell_outward.stl", file_type="stl_ascii")
+    assert rel(cp.load_geometry(tmp_path / "shell_outward.stl").enclosed_fluid_volume, expected) < 1e-12
+    o = cp.load_geometry(tmp_path / "shell.stl", fluid="outside")  # a hollow obstacle: fluid outside and in the void
+    assert rel(o.enclosed_fluid_volume, -expected) < 1e-12
+
+
+def test_nested_bodies_alternate_fluid_and_solid():
+    """Depth 0 and 2 are bodies, depth 1 a cavity; bodies side by side or in a torus' hole are not nested."""
+    r = (0.05, 0.03, 0.01)
+    spheres = [icosphere(radius=x, subdivisions=2, centre=(0, 0, 0)) for x in r]
+    g = cp.surface_geometry(*_concatenated(spheres))
+    assert rel(g.enclosed_fluid_volume, spheres[0].volume - spheres[1].volume + spheres[2].volume) < 1e-12
+
+    vessel = trimesh.creation.box(extents=(0.3, 0.3, 0.3))
+    ball = icosphere(radius=0.05, centre=(0.01, 0.02, -0.03))
+    v = cp.surface_geometry(*_concatenated([vessel, ball]), name="vessel with ball")
+    assert rel(v.enclosed_fluid_volume, vessel.volume - ball.volume) < 1e-12
+
+    apart = [icosphere(radius=0.02, centre=(x, 0, 0)) for x in (-0.05, 0.0, 0.05)]
+    assert rel(cp.surface_geometry(*_concatenated(apart)).enclosed_fluid_volume, 3 * apart[0].volume) < 1e-12
+
+    torus = trimesh.creation.torus(major_radius=0.1, minor_radius=0.03)
+    hole_ball = icosphere(radius=0.02, centre=(0, 0, 0))  # its bounding box lies in the torus', the ball does not
+    t = cp.surface_geometry(*_concatenated([torus, hole_ball]))
+    assert rel(t.enclosed_fluid_volume, torus.volume + hole_ball.volume) < 1e-12
+
+
+def _concatenated(meshes):
+    m = trimesh.util.concatenate(meshes)
+    return m.vertices, m.faces
 
 
 # ----------------------------------------------------------------------------- gmsh
@@ -298,7 +395,7 @@ def test_gmsh_geo_cylinder_volume_and_tags():
     assert {"inlet", "outlet", "wall"} <= set(g.tag_names)
     assert len(g.facet_tag) == g.n_facets
     assert_consistent(g)
-    assert_closed_neighbors(g)
+    assert_closed_vertices(g)
     assert g.parts[0].name == "cylinder" and g.parts[0].fluid == "inside"
 
     def sel(name):
@@ -345,16 +442,15 @@ def test_gmsh_cad_box(tmp_path, suffix):
         assert rel(g.area, 2 * (0.06 + 0.03 + 0.02)) < 1e-9
         np.testing.assert_allclose(g.bounds, [[0.1, 0.2, 0.3], [0.4, 0.4, 0.4]], atol=1e-12)
         assert_consistent(g)
-        assert_closed_neighbors(g)
+        assert_closed_vertices(g)
         assert np.all(outward_dots(g, (0.25, 0.3, 0.35)) > 0)
         assert g.tag_names == ("b",)  # no physical groups: the part name
     gs = cp.load_geometry(path, scale=1e-3, fluid="outside")
     assert rel(gs.enclosed_fluid_volume, -0.006 * 1e-9) < 1e-9
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: load_geometry on a gmsh format calls gmsh.initialize()/finalize() "
-                   "unconditionally and so destroys a gmsh session the caller already has open")
 def test_gmsh_loader_leaves_callers_session_alone(tmp_path):
+    """A caller's open gmsh session keeps its current model, its entities and the options the loader sets."""
     path = tmp_path / "b.step"
     _write_occ_box(path)
     gmsh = gmsh_session()
@@ -362,9 +458,18 @@ def test_gmsh_loader_leaves_callers_session_alone(tmp_path):
         gmsh.model.add("mine")
         gmsh.model.occ.addSphere(0, 0, 0, 1)
         gmsh.model.occ.synchronize()
-        cp.load_geometry(path)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.7)
+        models = gmsh.model.list()
+        g = cp.load_geometry(path, mesh_size=0.05)
+        assert rel(g.enclosed_fluid_volume, 0.006) < 1e-9
         assert gmsh.isInitialized()
+        assert gmsh.model.getCurrent() == "mine" and gmsh.model.list() == models
         assert gmsh.model.getEntities(3) == [(3, 1)]
+        assert gmsh.option.getNumber("Mesh.MeshSizeMax") == 0.7
+        assert gmsh.option.getNumber("General.Terminal") == 0
+        with pytest.raises(cp.GeometryError):
+            cp.load_geometry(_garbage(tmp_path / "bad.step"))
+        assert gmsh.model.getCurrent() == "mine" and gmsh.model.list() == models
     finally:
         if gmsh.isInitialized():
             gmsh.finalize()
@@ -387,7 +492,7 @@ def test_meshio_tetra_boundary(tmp_path, fname):
     assert rel(g.area, 2 * (0.06 + 0.1 + 0.15)) < 1e-12
     assert trimesh.Trimesh(g.triangles.reshape(-1, 3), np.arange(3 * g.n_facets).reshape(-1, 3)).is_watertight
     assert_consistent(g)
-    assert_closed_neighbors(g)
+    assert_closed_vertices(g)
     assert np.all(outward_dots(g, origin + size / 2) > 0)
 
 
@@ -401,31 +506,36 @@ def test_meshio_hex_block_drops_internal_quads(tmp_path):
     assert rel(g.enclosed_fluid_volume, 0.2 ** 3) < 1e-12
     assert rel(g.area, 6 * 0.2 ** 2) < 1e-12
     assert_consistent(g)
-    assert_closed_neighbors(g)
+    assert_closed_vertices(g)
     assert np.all(outward_dots(g, (0.1, 0.1, 0.1)) > 0)
 
 
-def test_gmsh_volume_mesh_with_physical_volume(tmp_path):
+def _write_gmsh_box_mesh(path, dim, mesh_size, groups=None):
+    """The box (0, 0, 0) + (0.3, 0.2, 0.1) meshed by gmsh to dimension ``dim`` and written to ``path``;
+    ``groups(gmsh)``, when given, adds physical groups after meshing."""
     gmsh = gmsh_session()
     try:
         gmsh.model.add("b")
         gmsh.model.occ.addBox(0, 0, 0, 0.3, 0.2, 0.1)
         gmsh.model.occ.synchronize()
-        gmsh.option.setNumber("Mesh.MeshSizeMax", 0.1)
-        gmsh.model.mesh.generate(3)
-        gmsh.model.addPhysicalGroup(3, [1], name="fluid")  # only tetrahedra are saved
-        gmsh.write(str(tmp_path / "b.msh"))
+        gmsh.option.setNumber("Mesh.MeshSizeMax", mesh_size)
+        gmsh.model.mesh.generate(dim)
+        if groups is not None:
+            groups(gmsh)
+        gmsh.write(str(path))
     finally:
         gmsh.finalize()
+
+
+def test_gmsh_volume_mesh_with_physical_volume(tmp_path):
+    # only tetrahedra are saved
+    _write_gmsh_box_mesh(tmp_path / "b.msh", 3, 0.1, lambda gmsh: gmsh.model.addPhysicalGroup(3, [1], name="fluid"))
     g = cp.load_geometry(tmp_path / "b.msh")
     assert rel(g.enclosed_fluid_volume, 0.006) < 1e-12
     assert rel(g.area, 0.22) < 1e-12
-    assert_closed_neighbors(g)
+    assert_closed_vertices(g)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: _read_meshio adds both the triangle blocks and the tetrahedra's boundary, "
-                   "so a volume mesh that also stores its boundary triangles (gmsh's default .msh) has every "
-                   "boundary facet twice: 'edges shared by more than two facets'")
 def test_volume_mesh_that_also_stores_boundary_triangles(tmp_path):
     import meshio
 
@@ -438,10 +548,16 @@ def test_volume_mesh_that_also_stores_boundary_triangles(tmp_path):
     meshio.write(tmp_path / "both.vtu", meshio.Mesh(pts, [("triangle", boundary), ("tetra", tets)]))
     g = cp.load_geometry(tmp_path / "both.vtu")
     assert rel(g.enclosed_fluid_volume, 1.0) < 1e-12
+    assert g.n_facets == 12
+    # gmsh's own default: no physical groups, so every element (points, lines, triangles, tetrahedra) is saved
+    _write_gmsh_box_mesh(tmp_path / "all.msh", 3, 0.05)
+    assert {"triangle", "tetra"} <= {b.type for b in meshio.read(tmp_path / "all.msh").cells}
+    g = cp.load_geometry(tmp_path / "all.msh")
+    assert rel(g.enclosed_fluid_volume, 0.006) < 1e-12
+    assert rel(g.area, 0.22) < 1e-12
+    assert_closed_vertices(g)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: _read_meshio removes internal faces per hexahedron block, so hexes split "
-                   "over two blocks (two gmsh volumes) keep their interface quads: 'more than two facets'")
 def test_hexes_in_two_blocks(tmp_path):
     gmsh = gmsh_session()
     try:
@@ -462,8 +578,96 @@ def test_hexes_in_two_blocks(tmp_path):
         gmsh.write(str(tmp_path / "hex2.msh"))
     finally:
         gmsh.finalize()
+    import meshio
+
+    assert len([b for b in meshio.read(tmp_path / "hex2.msh").cells if b.type == "hexahedron"]) == 2
     g = cp.load_geometry(tmp_path / "hex2.msh")
     assert rel(g.enclosed_fluid_volume, 0.2 ** 3) < 1e-12
+    assert rel(g.area, 2 * 0.2 * 0.2 + 4 * 0.2 * 0.2) < 1e-12
+    assert g.n_facets == 2 * (2 * 4 + 4 * 8)  # 2x2 quads on the x ends, 4x2 on the four long sides
+    assert_closed_vertices(g)
+
+
+def test_gmsh_surface_msh_physical_groups(tmp_path):
+    """A gmsh-written surface mesh: facets are tagged by their physical surface group."""
+    ends, sides = [], []
+
+    def groups(gmsh):  # the two x ends, and the four sides
+        for _, s in gmsh.model.getEntities(2):
+            box = gmsh.model.getBoundingBox(2, s)
+            (ends if box[3] - box[0] < 1e-3 else sides).append(s)
+        gmsh.model.addPhysicalGroup(2, ends, name="ends")
+        gmsh.model.addPhysicalGroup(2, sides, name="sides")
+
+    _write_gmsh_box_mesh(tmp_path / "surf.msh", 2, 0.05, groups)
+    assert len(ends) == 2 and len(sides) == 4
+    g = cp.load_geometry(tmp_path / "surf.msh")
+    assert set(g.tag_names) == {"ends", "sides"}
+    assert rel(g.enclosed_fluid_volume, 0.006) < 1e-12
+    assert_closed_vertices(g)
+    end = g.facet_tag == g.tag_names.index("ends")
+    np.testing.assert_allclose(np.abs(g.normals[end][:, 0]), 1.0, atol=1e-12)
+    assert rel(g.facet_areas[end].sum(), 2 * 0.2 * 0.1) < 1e-12
+    assert rel(g.facet_areas[~end].sum(), 2 * (0.3 * 0.2 + 0.3 * 0.1)) < 1e-12
+    o = cp.load_geometry(tmp_path / "surf.msh", fluid="outside")  # tags follow their facets through the flip
+    np.testing.assert_array_equal(o.facet_tag, g.facet_tag)
+
+
+def _oriented(cell, pts, positive):
+    """The cell's node list, reversed within each ring where `positive(points)` says it is inside out."""
+    return cell if positive(pts[cell]) else cell[:len(cell) // 2][::-1] + cell[len(cell) // 2:][::-1]
+
+
+def test_mixed_linear_cells_boundary(tmp_path):
+    """An L of three unit cubes: a hexahedron, three pyramids on top of it, two wedges beside it."""
+    import meshio
+
+    pts = np.array(list(itertools.product(range(3), range(2), range(3))), dtype=float)
+    p = lambda x, y, z: (x * 2 + y) * 3 + z  # noqa: E731
+    hexa = [[p(0, 0, 0), p(1, 0, 0), p(1, 1, 0), p(0, 1, 0), p(0, 0, 1), p(1, 0, 1), p(1, 1, 1), p(0, 1, 1)]]
+    apex = p(1, 1, 2)  # the upper cube as three pyramids: apex at one corner, bases the three faces away from it
+    bases = [[p(0, 0, 1), p(0, 1, 1), p(0, 1, 2), p(0, 0, 2)],
+             [p(0, 0, 1), p(1, 0, 1), p(1, 0, 2), p(0, 0, 2)],
+             [p(0, 0, 1), p(1, 0, 1), p(1, 1, 1), p(0, 1, 1)]]
+
+    def base_faces_apex(c):  # VTK: the base's right-hand normal points at the apex
+        q = c[:4]
+        return np.cross(q[1] - q[0], q[2] - q[0]) @ (c[4] - q[0]) > 0
+
+    pyramids = []
+    for base in bases:
+        cell = base + [apex]
+        if not base_faces_apex(pts[cell]):
+            cell = base[::-1] + [apex]
+        pyramids.append(cell)
+
+    def bottom_faces_away(c):  # VTK: the first triangle's right-hand normal points away from the second
+        return np.cross(c[1] - c[0], c[2] - c[0]) @ (c[3] - c[0]) < 0
+
+    wedges = []  # the cube x in [1, 2] cut along its xy diagonal, extruded along z
+    for tri in ([(1, 0), (2, 0), (1, 1)], [(2, 0), (2, 1), (1, 1)]):
+        cell = [p(x, y, 0) for x, y in tri] + [p(x, y, 1) for x, y in tri]
+        wedges.append(_oriented(cell, pts, bottom_faces_away))
+    meshio.write(tmp_path / "mixed.vtu", meshio.Mesh(pts, [("hexahedron", np.array(hexa)),
+                                                            ("pyramid", np.array(pyramids)),
+                                                            ("wedge", np.array(wedges))]))
+    g = cp.load_geometry(tmp_path / "mixed.vtu")
+    assert rel(g.enclosed_fluid_volume, 3.0) < 1e-12
+    assert rel(g.area, 14.0) < 1e-12  # 18 unit squares less the two interfaces, each counted twice
+    assert g.n_facets == 28
+    assert_closed_vertices(g)
+    assert_consistent(g)
+
+
+def test_higher_order_cells_are_refused(tmp_path):
+    import meshio
+
+    pts, tets = kuhn_cube_tets()
+    quadratic = np.hstack([tets, tets[:, :3], tets[:, 1:4]])  # only the cell type matters here
+    meshio.write(tmp_path / "t10.vtu", meshio.Mesh(pts, [("tetra", tets[:1]), ("tetra10", quadratic)]))
+    _raises(tmp_path / "t10.vtu", "t10.vtu", "tetra10", "linear cells only")
+    meshio.write(tmp_path / "tri6.vtu", meshio.Mesh(pts, [("triangle6", np.arange(6)[None])]))
+    _raises(tmp_path / "tri6.vtu", "triangle6", "linear cells only")
 
 
 # ----------------------------------------------------------------------------- bad input
@@ -504,7 +708,9 @@ def test_non_manifold_surfaces(tmp_path):
     b2 = b1.copy()
     b2.apply_translation([1, 1, 0])  # shares the edge x = y = 0.5 with b1
     trimesh.util.concatenate([b1, b2]).export(tmp_path / "edge.stl")
-    _raises(tmp_path / "edge.stl", "1 edges shared by more than two facets", "non-manifold")
+    msg = _raises(tmp_path / "edge.stl", "1 edges shared by more than two facets", "non-manifold",
+                  "touching along an edge", "duplicate")
+    assert "fill_holes" not in msg
 
     m = icosphere()
     dup = np.vstack([m.faces, m.faces[:1]])
@@ -519,10 +725,13 @@ def test_bad_arguments(tmp_path):
         _raises(tmp_path / "s.stl", "scale", scale=bad)
 
 
-@pytest.mark.xfail(strict=True, reason="a non-numeric scale (e.g. the string '1e-3') escapes as a raw numpy TypeError")
 def test_string_scale(tmp_path):
+    """A scale that is not a number (a string from a config file, None, a list) is a GeometryError."""
     icosphere().export(tmp_path / "s.stl")
-    _raises(tmp_path / "s.stl", "scale", scale="1e-3")
+    for bad in ("1e-3", None, [1e-3], True):
+        _raises(tmp_path / "s.stl", "scale", repr(bad), scale=bad)
+    assert cp.load_geometry(tmp_path / "s.stl", scale=np.float32(0.5)).n_facets == 320
+    _raises(GEOMETRIES / "cylinder.geo", "mesh_size", mesh_size="fine")
 
 
 @pytest.mark.parametrize("fname,content", [
@@ -538,13 +747,12 @@ def test_garbage_files(tmp_path, fname, content):
     assert any(s in msg for s in ("no surface triangles", "could not read")), msg
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: meshio calls sys.exit(1) on an unreadable .msh/.vtu/.vtk; load_geometry "
-                   "only catches Exception, so SystemExit ends the caller's program")
 @pytest.mark.parametrize("fname", ["text.msh", "text.vtu"])
 def test_garbage_meshio_files(tmp_path, fname):
+    """meshio calls sys.exit on a file it cannot parse; the loader turns that into a GeometryError."""
     (tmp_path / fname).write_bytes(b"hello\n")
     try:
-        _raises(tmp_path / fname, fname)
+        _raises(tmp_path / fname, fname, "could not read")
     except SystemExit as exc:
         pytest.fail(f"load_geometry raised SystemExit({exc.code})")
 
@@ -579,6 +787,22 @@ def test_geometry_outside_grid():
         cp.cut_cells(grid, g)
 
 
+def test_grid_inside_or_outside_the_geometry_without_a_facet():
+    """No facet in the grid box: say whether the grid lies inside the geometry, and 'misses' only when outside."""
+    grid = cp.Grid((-0.3, -0.3, -0.1), (0.3, 0.3, 0.1), (6, 6, 2))
+    big = icosphere(radius=2.0, subdivisions=2, centre=(0, 0, 0))
+    for fluid, state in (("inside", "all fluid"), ("outside", "all solid")):
+        with pytest.raises(cp.GridError) as info:
+            cp.cut_cells(grid, cp.surface_geometry(big.vertices, big.faces, fluid=fluid))
+        msg = str(info.value)
+        assert "inside the geometry" in msg and state in msg and "misses" not in msg, msg
+    torus = trimesh.creation.torus(major_radius=1.0, minor_radius=0.2)  # the grid sits in its hole
+    with pytest.raises(cp.GridError) as info:
+        cp.cut_cells(grid, cp.surface_geometry(torus.vertices, torus.faces))
+    msg = str(info.value)
+    assert "outside the geometry" in msg and "misses the grid" in msg and "all solid" in msg, msg
+
+
 def test_sub_round_off_sphere_says_no_fluid():
     """A sphere so small that kappa snaps to 0 (radius 1e-7 m in 1 cm cells): no-fluid error with a units hint."""
     m = icosphere(radius=1e-7, centre=(0.003, 0.003, 0.003))
@@ -586,19 +810,18 @@ def test_sub_round_off_sphere_says_no_fluid():
     grid = cp.Grid((-0.04,) * 3, (0.04,) * 3, (8, 8, 8))
     with pytest.raises(cp.GridError) as info:
         cp.cut_cells(grid, g)
-    assert "holds fluid" in str(info.value) and "units" in str(info.value)
+    assert "fills only 0 cell volumes" in str(info.value) and "units" in str(info.value)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a 1e-6 m sphere in 1 cm cells returns a CutCells with one cell of "
-                   "kappa 4e-12 (a 'cut', sealed, unmergeable cell) and no error; the no-fluid/units check only "
-                   "fires when kappa is below the 1e-13 snap")
 def test_tiny_sphere_says_no_fluid():
     m = icosphere(radius=1e-6, centre=(0.003, 0.003, 0.003))
     g = cp.surface_geometry(m.vertices, m.faces)
     grid = cp.Grid((-0.04,) * 3, (0.04,) * 3, (8, 8, 8))
-    with pytest.raises(cp.CutCellPicError) as info:
+    with pytest.raises(cp.GridError) as info:
         cp.cut_cells(grid, g)
-    assert "fluid" in str(info.value) and "units" in str(info.value)
+    msg = str(info.value)
+    assert "fills only 4.05e-12 cell volumes" in msg and "units" in msg, msg
+    assert "size (2e-06, 2e-06, 2e-06) m" in msg and "cells are (0.01, 0.01, 0.01) m" in msg, msg
 
 
 # ----------------------------------------------------------------------------- combine and transform
@@ -620,9 +843,10 @@ def test_combine_vessel_and_obstacle(tmp_path):
                            cp.Part("ball", "outside", slice(12, 12 + b.n_facets)))
         assert g.tag_names == ("vessel", "ball")
         assert np.all(g.facet_tag[:12] == 0) and np.all(g.facet_tag[12:] == 1)
-        nb = g.facet_neighbors
-        assert np.all(nb[:12] < 12) and np.all(nb[12:] >= 12)  # neighbours shifted with their part
-        np.testing.assert_array_equal(nb[12:] - 12, b.facet_neighbors)
+        fv = g.facet_vertices  # the ball's vertex numbers are shifted past the vessel's 8 corners
+        np.testing.assert_array_equal(fv[:12], v.facet_vertices)
+        np.testing.assert_array_equal(fv[12:] - 8, b.facet_vertices)
+        assert_closed_vertices(g)
 
     grid = cp.Grid((-0.1,) * 3, (0.1,) * 3, (10, 10, 10))
     cc = cp.cut_cells(grid, v + b)
@@ -663,7 +887,7 @@ def test_transformed_keeps_volume_and_area():
     centre = rot[:3, :3] @ m.vertices.mean(axis=0) + rot[:3, 3]
     assert np.all(outward_dots(t, centre) > 0)
     np.testing.assert_allclose(t.normals, g.normals @ rot[:3, :3].T, atol=1e-12)
-    np.testing.assert_array_equal(t.facet_neighbors, g.facet_neighbors)
+    np.testing.assert_array_equal(t.facet_vertices, g.facet_vertices)
 
     o = cp.surface_geometry(m.vertices, m.faces, fluid="outside").transformed(rot)
     assert rel(o.enclosed_fluid_volume, -g.enclosed_fluid_volume) < 1e-12
@@ -672,3 +896,14 @@ def test_transformed_keeps_volume_and_area():
     mirror = np.diag([-1.0, 1.0, 1.0, 1.0])
     with pytest.raises(cp.GeometryError, match="orientation"):
         g.transformed(mirror)
+
+    doubled = rot.copy()
+    doubled[:3, :3] *= 2.0  # uniform scale: allowed
+    assert rel(g.transformed(doubled).enclosed_fluid_volume, 8 * g.enclosed_fluid_volume) < 1e-12
+    shear = np.eye(4)
+    shear[0, 1] = 0.1
+    for bad in (np.diag([1.0, 2.0, 1.0, 1.0]), shear, rot @ np.diag([1.0, 1.0, 1.0 + 1e-6, 1.0])):
+        with pytest.raises(cp.GeometryError, match="uniform"):
+            g.transformed(bad)
+    with pytest.raises(cp.GeometryError, match="4x4"):
+        g.transformed(np.eye(3))
