@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 
 from ._clip import clip_surface, count_wall_sheets
+from .raycast import indicator_on_lines, line_crossings
 from .errors import GeometryError, GridError
 from .geometry import Geometry, format_vector
 from .grid import Grid
@@ -327,18 +328,22 @@ def _merge_targets(kappa, ax, ay, az, wall_normal, threshold):
     return target.reshape((nx, ny, nz)), isolated
 
 
+def fluid_indicator_at_centers(grid: Grid, geom: Geometry) -> np.ndarray:
+    """(nx, ny, nz) winding-number fluid indicator at the cell centres (1 fluid, 0 solid)."""
+    xc, yc, zc = (grid.cell_centers(d) for d in range(3))
+    ptr, pos, sgn = line_crossings(geom.triangles, geom.normals, 2, xc, yc)
+    return indicator_on_lines(ptr, pos, sgn, zc, geom.fluid_at_infinity).reshape(grid.shape)
+
+
 def staircase_cells(grid: Grid, geom: Geometry) -> CutCells:
     """Staircase approximation for comparison: a cell is all fluid when its centre is in the fluid.
 
-    Cell centres are classified exactly by the winding number along +z rays (each crossing of
-    the surface above the centre adds the sign of the facet's n_z).  Faces between fluid cells
+    Cell centres are classified exactly by the winding number along z lines (`raycast`).  Faces between fluid cells
     are open; a face between a fluid and a covered cell is a wall.
     """
     _check_overlap_with_grid(grid, geom)
     planes = [grid.node_coordinates(d) for d in range(3)]
-    inside = _ray_winding(geom.triangles, geom.normals, grid.cell_centers(0), grid.cell_centers(1),
-                          grid.cell_centers(2), geom.fluid_at_infinity)
-    kappa = (inside > 0.5).astype(float)
+    kappa = (fluid_indicator_at_centers(grid, geom) > 0.5).astype(float)
     if not kappa.any():
         raise GridError(_no_fluid_message(grid, geom, 0.0))
     face_full = grid.face_areas
@@ -386,72 +391,3 @@ def staircase_cells(grid: Grid, geom: Geometry) -> CutCells:
     return CutCells(grid, kappa, tuple(fractions), wall_area, wall_normal, wall_centroid, centers, cell_type,
                     np.zeros(grid.n_cells + 1, dtype=np.int64), empty, np.zeros(0), np.zeros(grid.shape, np.int32),
                     target, isolated, 0.0, 0.0, report)
-
-
-@njit(cache=True)
-def _ray_winding(triangles, normals, xc, yc, zc, fluid_at_infinity):
-    """Fluid indicator at cell centres: χ_∞ + Σ sign(n_z) over crossings above each centre (+z rays).
-
-    A centre on a projected edge is counted by one of the two facets sharing it (half-open
-    rule on the lexicographic order of the edge), so rays through edges and vertices count once.
-    """
-    nx, ny, nz = xc.shape[0], yc.shape[0], zc.shape[0]
-    diff = np.zeros((nx, ny, nz + 1))
-    for f in range(triangles.shape[0]):
-        nzf = normals[f, 2]
-        if nzf == 0.0 or not np.isfinite(nzf):
-            continue
-        p = triangles[f]
-        # orient the projected triangle counter-clockwise
-        a0, a1 = p[0, 0], p[0, 1]
-        if nzf > 0:
-            b0, b1, c0, c1 = p[1, 0], p[1, 1], p[2, 0], p[2, 1]
-            bz, cz = p[1, 2], p[2, 2]
-        else:
-            b0, b1, c0, c1 = p[2, 0], p[2, 1], p[1, 0], p[1, 1]
-            bz, cz = p[2, 2], p[1, 2]
-        az = p[0, 2]
-        xmin = min(a0, b0, c0)
-        xmax = max(a0, b0, c0)
-        ymin = min(a1, b1, c1)
-        ymax = max(a1, b1, c1)
-        i0 = np.searchsorted(xc, xmin, side="left")
-        i1 = np.searchsorted(xc, xmax, side="right")
-        j0 = np.searchsorted(yc, ymin, side="left")
-        j1 = np.searchsorted(yc, ymax, side="right")
-        det = (b0 - a0) * (c1 - a1) - (b1 - a1) * (c0 - a0)
-        if det == 0.0:
-            continue
-        sign = 1.0 if nzf > 0 else -1.0
-        for i in range(i0, i1):
-            x = xc[i]
-            for j in range(j0, j1):
-                y = yc[j]
-                w0 = (b0 - x) * (c1 - y) - (b1 - y) * (c0 - x)
-                w1 = (c0 - x) * (a1 - y) - (c1 - y) * (a0 - x)
-                w2 = (a0 - x) * (b1 - y) - (a1 - y) * (b0 - x)
-                if not (_edge_in(w0, b0, b1, c0, c1) and _edge_in(w1, c0, c1, a0, a1) and _edge_in(w2, a0, a1, b0, b1)):
-                    continue
-                z = (w0 * az + w1 * bz + w2 * cz) / det
-                kstar = np.searchsorted(zc, z, side="left")  # centres strictly below the crossing
-                diff[i, j, 0] += sign
-                diff[i, j, kstar] -= sign
-    inside = np.empty((nx, ny, nz))
-    for i in range(nx):
-        for j in range(ny):
-            acc = fluid_at_infinity
-            for k in range(nz):
-                acc += diff[i, j, k]
-                inside[i, j, k] = acc
-    return inside
-
-
-@njit(cache=True, inline="always")
-def _edge_in(w, p0, p1, q0, q1):
-    """Half-open edge rule: strictly inside, or on an edge that points 'up' (or right when flat)."""
-    if w > 0.0:
-        return True
-    if w < 0.0:
-        return False
-    dy = q1 - p1
-    return dy > 0.0 or (dy == 0.0 and q0 < p0)
