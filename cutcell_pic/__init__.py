@@ -4,19 +4,26 @@ Imports flow one way: geometry → grid → cut cells (→ gas, parcels → coup
 """
 
 from .errors import CutCellPicError, GeometryError, GridError
-from .geometry import Geometry, Part, combine, load_geometry, surface_geometry
+from .geometry import Geometry, Part, combine, empty_geometry, load_geometry, surface_geometry
 from .grid import Grid
 from .cutcell import COVERED, CUT, REGULAR, CutCells, cut_cells, merge_small_cells, staircase_cells
 from .boundary import (BoundaryError, Inflow, PressureOutlet, SurfaceInflow, SurfaceOutlet, Wall,
                        select_facets)
 from .gas import GasProperties, GasSolver, GasState, SolverError
+from .drag import DRAG_LAWS, terminal_velocity
+from .stress import STRESS_MODELS, StressModel
+from .particles import ParcelError, Parcels, ParticlePhase, ParticleSettings, points_in_fluid, seed_parcels
+from .coupling import MPPIC, CouplingError
 
 __version__ = "0.1.0"
 
 __all__ = [
     "CutCellPicError", "GeometryError", "GridError",
-    "Geometry", "Part", "combine", "load_geometry", "surface_geometry",
+    "Geometry", "Part", "combine", "empty_geometry", "load_geometry", "surface_geometry",
     "Grid", "CutCells", "cut_cells", "merge_small_cells", "staircase_cells", "COVERED", "CUT", "REGULAR",
     "BoundaryError", "Wall", "Inflow", "PressureOutlet", "SurfaceInflow", "SurfaceOutlet", "select_facets",
     "GasProperties", "GasSolver", "GasState", "SolverError",
+    "DRAG_LAWS", "terminal_velocity", "STRESS_MODELS", "StressModel",
+    "ParcelError", "Parcels", "ParticlePhase", "ParticleSettings", "points_in_fluid", "seed_parcels",
+    "MPPIC", "CouplingError",
 ]

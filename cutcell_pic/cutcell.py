@@ -122,12 +122,13 @@ def cut_cells(grid: Grid, geom: Geometry, small_cell_threshold: float = DEFAULT_
     """
     if not isinstance(geom, Geometry):
         raise GeometryError(f"cut_cells needs a Geometry (from load_geometry), not {type(geom).__name__}")
-    _check_overlap_with_grid(grid, geom)
+    if geom.n_facets:
+        _check_overlap_with_grid(grid, geom)
     planes = [grid.node_coordinates(d) for d in range(3)]
     s_x, s_y, s_z, moment, moment2, area, area_moment, rec_cell, rec_facet, rec_area = clip_surface(
         geom.triangles, geom.normals, planes[0], planes[1], planes[2])
 
-    if len(rec_cell) == 0:
+    if len(rec_cell) == 0 and geom.n_facets:
         # with no facet in the box, the x-face at the grid's low end sees only the pieces beyond
         # the box: their sum is the winding number of the whole box (0: outside every body)
         winding = s_x[:, 0, 0].sum() / grid.face_areas[0]
@@ -341,8 +342,8 @@ def staircase_cells(grid: Grid, geom: Geometry) -> CutCells:
     Cell centres are classified exactly by the winding number along z lines (`raycast`).  Faces between fluid cells
     are open; a face between a fluid and a covered cell is a wall.
     """
-    _check_overlap_with_grid(grid, geom)
-    planes = [grid.node_coordinates(d) for d in range(3)]
+    if geom.n_facets:
+        _check_overlap_with_grid(grid, geom)
     kappa = (fluid_indicator_at_centers(grid, geom) > 0.5).astype(float)
     if not kappa.any():
         raise GridError(_no_fluid_message(grid, geom, 0.0))

@@ -155,6 +155,12 @@ def _with_triangles(geom: Geometry, triangles: np.ndarray) -> Geometry:
                     geom.tag_names, geom.parts, geom.fluid_at_infinity)
 
 
+def empty_geometry() -> Geometry:
+    """No surface at all: the whole grid box is fluid (box-shaped vessels such as the seed's beds)."""
+    return Geometry(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64),
+                    np.zeros(0, dtype=np.int32), ("box",), (), 1.0)
+
+
 def combine(*geoms: Geometry) -> Geometry:
     """One geometry from several: vessels (fluid inside) and obstacles (fluid outside).
 

@@ -1,0 +1,68 @@
+"""Two-way coupling of the gas and the parcels: one MPPIC time step in the seed's order.
+
+    1. backward estimation: parcels → ε_s, v_s per cell, drag β and β v_s per face
+    2. gas: ε_g = 1 − ε_s, solve with the drag implicit (`GasSolver.step`)
+    3–7. parcels: interpolation, drag and body force, A_coll, move, walls (`ParticlePhase.advance`)
+
+One drag, two sides: the gas feels β_f (v_s,f − u_f) with β_f = Σ_p w_pf β̃_p V_p / V_f from the same
+face weights w_pf the parcels use to read u_g.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import CutCellPicError
+from .gas import GasSolver, GasState
+from .particles import Parcels, ParticlePhase
+
+MIN_GAS_FRACTION = 0.05  # the gas sees at least this much room; the solids' own fraction is kept exactly
+
+
+class CouplingError(CutCellPicError, RuntimeError):
+    """The coupled run cannot go on (e.g. the solids overfill the cells)."""
+
+
+class MPPIC:
+    """Gas solver + particle phase + parcels, advanced together."""
+
+    def __init__(self, gas: GasSolver, particles: ParticlePhase, parcels: Parcels, parcel_cfl: float = 0.3):
+        self.gas = gas
+        self.particles = particles
+        self.parcels = parcels
+        self.parcel_cfl = parcel_cfl
+        self.fields = None
+
+    def stable_time_step(self, state: GasState, cfl: float = 0.5, dt_max: float = np.inf) -> float:
+        """Smallest of the gas limit and the parcel limit |v_p| Δt ≤ parcel_cfl · h."""
+        dt = self.gas.stable_time_step(state, cfl, dt_max)
+        if len(self.parcels):
+            speed = np.max(np.abs(self.parcels.velocity) / np.asarray(self.gas.grid.spacing))
+            if speed > 0:
+                dt = min(dt, self.parcel_cfl / speed)
+        return dt
+
+    def deposit(self):
+        eps_s, v_s, beta, beta_vs = self.particles.deposit(self.parcels)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            v_face = [np.where(b > 0, bv / np.where(b > 0, b, 1.0), 0.0) for b, bv in zip(beta, beta_vs)]
+        self.fields = (eps_s, v_s, beta, v_face)
+        return self.fields
+
+    def step(self, state: GasState, dt: float) -> dict:
+        """Advance gas and parcels by ``dt``; raises `CouplingError` when a cell is overfilled (ε_s > 1)."""
+        eps_s, v_s, beta, v_face = self.fields if self.fields is not None else self.deposit()
+        if eps_s.size and eps_s.max() > 1.0:
+            where = tuple(int(v) for v in np.unravel_index(np.argmax(eps_s), eps_s.shape))
+            raise CouplingError(f"solids fraction {eps_s.max():.3g} > 1 in cell {where} at t = {state.time:.6g} s: "
+                                f"the solid-stress model did not hold the packing (the run blew up)")
+        eps_g = np.clip(1.0 - eps_s, MIN_GAS_FRACTION, 1.0)
+        info = self.gas.step(state, dt, eps_g=eps_g, beta=beta, v_s=v_face)
+        left = self.particles.advance(self.parcels, dt, state.u, state.p, eps_s, v_s, self.gas.rho, self.gas.mu,
+                                      self.gas.gravity)
+        if left:
+            self.parcels.compact()
+        self.deposit()
+        info["parcels_left"] = left
+        info["max_solids_fraction"] = float(self.fields[0].max()) if self.fields[0].size else 0.0
+        return info

@@ -1,0 +1,463 @@
+"""The dispersed phase: parcels as a structure of arrays, seeding, and one MPPIC parcel step.
+
+A parcel stands for ``weight`` real particles of diameter d and density ρ_p; its volume is
+V_p = weight · π d³ / 6.  One step, in the seed's order:
+
+1. drag and body force, drag implicit (τ_p = ρ_p / β̃, β̃ = β/ε_s from `drag`):
+       Ṽ = (V^n + Δt (g − ∇p/ρ_p + u_g/τ_p)) / (1 + Δt/τ_p)
+2. A_coll: Ṽ → V^{n+1} by the solid-stress model (`stress`);
+3. X^{n+1} = X^n + Δt V^{n+1};
+4. wall BC: specular reflection off the facets crossed (`walls`).
+
+u_g, ∇p, ε_g, v_s and the stress gradient come from the grid by `interpolate`'s weights;
+`deposit` sends parcel volume, momentum and drag back with the same weights.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from .cutcell import REGULAR, CutCells
+from .drag import drag_law_id, drag_per_volume
+from .errors import CutCellPicError
+from .interpolate import gather, lattice_weights, locate, reach_masks
+from .stress import StressModel, correct_velocity
+from .walls import BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, collide, count_crossings
+
+
+class ParcelError(CutCellPicError, ValueError):
+    """Parcels that cannot be placed or moved as asked (no fluid there, weight below one, ...)."""
+
+
+@dataclass
+class Parcels:
+    """Structure of arrays, one row per parcel."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    diameter: np.ndarray
+    density: np.ndarray
+    weight: np.ndarray
+    status: np.ndarray = field(default=None)
+    drag: np.ndarray = field(default=None)  # β̃ of the last step [kg/m^3/s]
+
+    def __post_init__(self):
+        n = len(self.position)
+        self.position = np.ascontiguousarray(self.position, dtype=float).reshape(n, 3)
+        self.velocity = np.ascontiguousarray(self.velocity, dtype=float).reshape(n, 3)
+        self.diameter = np.broadcast_to(np.asarray(self.diameter, dtype=float), (n,)).copy()
+        self.density = np.broadcast_to(np.asarray(self.density, dtype=float), (n,)).copy()
+        self.weight = np.broadcast_to(np.asarray(self.weight, dtype=float), (n,)).copy()
+        if np.any(self.weight < 1.0):
+            raise ParcelError(f"statistical weight below one (min {self.weight.min():.4g}): a parcel must stand "
+                              f"for at least one real particle")
+        self.status = np.zeros(n, dtype=np.int64) if self.status is None else self.status
+        self.drag = np.zeros(n) if self.drag is None else self.drag
+
+    def __len__(self):
+        return len(self.position)
+
+    @property
+    def volume(self) -> np.ndarray:
+        return self.weight * np.pi * self.diameter ** 3 / 6.0
+
+    @property
+    def mass(self) -> np.ndarray:
+        return self.volume * self.density
+
+    def compact(self) -> None:
+        """Drop the parcels that left the domain."""
+        keep = self.status == PARCEL_ACTIVE
+        for name in ("position", "velocity", "diameter", "density", "weight", "status", "drag"):
+            setattr(self, name, np.ascontiguousarray(getattr(self, name)[keep]))
+
+    def sort_by_cell(self, grid) -> None:
+        """Order parcels by cell so gathers and scatters walk memory in order (faster kernels)."""
+        h = np.asarray(grid.spacing)
+        ijk = np.clip(((self.position - np.asarray(grid.lo)) / h).astype(np.int64), 0, np.asarray(grid.shape) - 1)
+        order = np.argsort((ijk[:, 0] * grid.shape[1] + ijk[:, 1]) * grid.shape[2] + ijk[:, 2], kind="stable")
+        for name in ("position", "velocity", "diameter", "density", "weight", "status", "drag"):
+            setattr(self, name, np.ascontiguousarray(getattr(self, name)[order]))
+
+
+def points_in_fluid(cells: CutCells, geom, points: np.ndarray) -> np.ndarray:
+    """True where a point lies in the fluid: in a regular cell, or in a cut cell on the fluid
+    side of its walls (no net crossing of the segment to the centre of a nearby regular cell).
+    Points whose test is ambiguous (segment through a facet edge) count as not in the fluid.
+    """
+    grid = cells.grid
+    h = np.asarray(grid.spacing)
+    lo = np.asarray(grid.lo)
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    inside_box = np.all((points >= lo) & (points <= np.asarray(grid.hi)), axis=1)
+    ijk = np.clip(((points - lo) / h).astype(np.int64), 0, np.asarray(grid.shape) - 1)
+    kind = cells.cell_type[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
+    result = inside_box & (kind == REGULAR)
+    cut = np.flatnonzero(inside_box & (kind != REGULAR) & (cells.volume_fraction[ijk[:, 0], ijk[:, 1], ijk[:, 2]] > 0))
+    if len(cut):
+        targets = _nearby_regular_centres(cells, ijk[cut])
+        has = np.isfinite(targets[:, 0])
+        crossings = count_crossings(points[cut[has]], targets[has], geom.triangles, cells.facet_ptr,
+                                    cells.facet_index, lo, h, np.asarray(grid.shape))
+        result[cut[has]] = crossings == 0
+    return result
+
+
+def _nearby_regular_centres(cells: CutCells, ijk: np.ndarray) -> np.ndarray:
+    """Centre of the nearest regular cell within two cells of each index (NaN where none)."""
+    grid = cells.grid
+    shape = np.asarray(grid.shape)
+    best = np.full((len(ijk), 3), np.nan)
+    best_d = np.full(len(ijk), np.inf)
+    offsets = np.array([(a, b, c) for a in range(-2, 3) for b in range(-2, 3) for c in range(-2, 3)])
+    for off in offsets[np.argsort(np.abs(offsets).sum(axis=1))]:
+        nb = ijk + off
+        ok = np.all((nb >= 0) & (nb < shape), axis=1)
+        nb = np.clip(nb, 0, shape - 1)
+        reg = ok & (cells.cell_type[nb[:, 0], nb[:, 1], nb[:, 2]] == REGULAR)
+        dist = np.abs(off).sum()
+        take = reg & (dist < best_d)
+        best[take] = np.asarray(grid.lo) + (nb[take] + 0.5) * np.asarray(grid.spacing)
+        best_d[take] = dist
+    return best
+
+
+def seed_parcels(cells: CutCells, geom, region, solids_fraction: float, diameter: float, density: float,
+                 parcels_per_cell: float | None = None, weight: float | None = None, eps_cp: float = 0.64,
+                 velocity=(0.0, 0.0, 0.0), rng=None) -> Parcels:
+    """Fill the fluid part of ``region`` (a (lo, hi) box or a callable mask of points) to
+    ``solids_fraction`` with parcels at seeded random positions, none outside the fluid.
+
+    Give either ``parcels_per_cell`` (the weight follows) or the statistical ``weight``.
+    Raises `ParcelError` for a region without fluid, a fraction above close packing or a
+    weight below one.
+    """
+    rng = np.random.default_rng(rng)
+    if not 0 < solids_fraction <= eps_cp:
+        raise ParcelError(f"solids fraction {solids_fraction} must lie in (0, ε_cp = {eps_cp}]: above close packing "
+                          f"the frictional model cannot hold the bed")
+    if (parcels_per_cell is None) == (weight is None):
+        raise ParcelError("give exactly one of parcels_per_cell and weight")
+    grid = cells.grid
+    centres = grid.cell_center_points().reshape(-1, 3)
+    in_region = _region_mask(region, centres)
+    volume_in_region = _fluid_volume_in(cells, geom, region, rng)
+    if volume_in_region <= 0:
+        raise ParcelError(f"the seeding region {region!r} holds no fluid of the grid")
+    particle_volume = np.pi * diameter ** 3 / 6.0
+    solids_volume = solids_fraction * volume_in_region
+    n_particles = solids_volume / particle_volume
+    if weight is None:
+        n_cells = max(1.0, float((cells.volume_fraction.ravel() * in_region).sum()))
+        n_parcels = max(1, int(round(parcels_per_cell * n_cells)))
+        weight = n_particles / n_parcels
+    else:
+        n_parcels = max(1, int(round(n_particles / weight)))
+        weight = n_particles / n_parcels
+    if weight < 1.0:
+        raise ParcelError(f"statistical weight {weight:.4g} below one: fewer real particles than parcels")
+    positions = _sample_fluid(cells, geom, region, n_parcels, rng)
+    vel = np.broadcast_to(np.asarray(velocity, dtype=float), (n_parcels, 3)).copy()
+    return Parcels(positions, vel, diameter, density, weight)
+
+
+def _region_mask(region, points):
+    if callable(region):
+        return np.asarray(region(points), dtype=bool)
+    lo, hi = (np.asarray(v, dtype=float) for v in region)
+    return np.all((points >= lo) & (points <= hi), axis=1)
+
+
+def _fluid_volume_in(cells, geom, region, rng, samples_per_cell=64):
+    """Fluid volume of the region: exact κV for cells wholly inside a box region, sampled otherwise."""
+    grid = cells.grid
+    h = np.asarray(grid.spacing)
+    centres = grid.cell_center_points().reshape(-1, 3)
+    kappa = cells.volume_fraction.ravel()
+    if not callable(region):
+        lo, hi = (np.asarray(v, dtype=float) for v in region)
+        overlap = np.prod(np.clip(np.minimum(centres + h / 2, hi) - np.maximum(centres - h / 2, lo), 0, None), axis=1)
+        whole = overlap >= np.prod(h) * (1 - 1e-12)
+        volume = float((kappa[whole] * np.prod(h)).sum())
+        partial = np.flatnonzero((overlap > 0) & ~whole & (kappa > 0))
+    else:
+        volume = 0.0
+        partial = np.flatnonzero(kappa > 0)
+    if len(partial):
+        pts = centres[partial, None, :] + (rng.random((len(partial), samples_per_cell, 3)) - 0.5) * h
+        flat = pts.reshape(-1, 3)
+        ok = _region_mask(region, flat) & points_in_fluid(cells, geom, flat)
+        volume += float(ok.reshape(len(partial), samples_per_cell).mean(axis=1).sum() * np.prod(h))
+    return volume
+
+
+def _sample_fluid(cells, geom, region, n, rng):
+    """n uniform random points in the fluid part of the region (rejection sampling)."""
+    grid = cells.grid
+    lo, hi = np.asarray(grid.lo), np.asarray(grid.hi)
+    if not callable(region):
+        lo = np.maximum(lo, np.asarray(region[0], dtype=float))
+        hi = np.minimum(hi, np.asarray(region[1], dtype=float))
+    out = []
+    have = 0
+    for _ in range(1000):
+        batch = lo + rng.random((max(2 * (n - have), 1024), 3)) * (hi - lo)
+        ok = _region_mask(region, batch) & points_in_fluid(cells, geom, batch)
+        out.append(batch[ok])
+        have += int(ok.sum())
+        if have >= n:
+            break
+    pts = np.concatenate(out)[:n] if out else np.zeros((0, 3))
+    if len(pts) < n:
+        raise ParcelError(f"could place only {len(pts)} of {n} parcels in the fluid of the region")
+    return pts
+
+
+@dataclass(frozen=True)
+class ParticleSettings:
+    """Choices of the particle phase: drag law, solid stress, wall restitution, box faces.
+
+    box_faces: per box face (``"x-"`` …) "wall", "open" (parcels leave) or "periodic".
+    """
+
+    drag_law: str = "gidaspow"
+    stress: StressModel = StressModel()
+    restitution_normal: float = 0.9
+    restitution_tangential: float = 1.0
+    box_faces: dict = field(default_factory=dict)
+    outlet_facets: object = None
+
+
+class ParticlePhase:
+    """The parcel step on a cut-cell grid: deposition, interpolation, drag, stress, walls."""
+
+    def __init__(self, cells: CutCells, geom, settings: ParticleSettings = ParticleSettings(), periodic=()):
+        self.cells = cells
+        self.geom = geom
+        self.grid = grid = cells.grid
+        self.settings = settings
+        self.drag_id = drag_law_id(settings.drag_law)
+        self.lo = np.asarray(grid.lo)
+        self.hi = np.asarray(grid.hi)
+        self.h = np.asarray(grid.spacing)
+        self.inv_h = 1.0 / self.h
+        self.shape = np.asarray(grid.shape)
+        self.kappa = cells.volume_fraction
+        self.aperture = cells.area_fraction
+        self.reach = reach_masks(self.kappa, *self.aperture)
+        self.box_kind = np.full((3, 2), BOX_WALL, dtype=np.int64)
+        names = {"wall": BOX_WALL, "open": BOX_OPEN, "periodic": BOX_PERIODIC}
+        for face, kind in settings.box_faces.items():
+            self.box_kind["xyz".index(face[0]), "-+".index(face[1])] = names[kind]
+        for d in range(3):
+            if "xyz"[d] in periodic:
+                self.box_kind[d, :] = BOX_PERIODIC
+        self.outlet_facet = np.zeros(geom.n_facets, dtype=np.bool_)
+        if settings.outlet_facets is not None:
+            from .boundary import resolve_facets
+
+            self.outlet_facet = resolve_facets(geom, settings.outlet_facets)
+        # control volume of each face's momentum equation, 0.5 (κ_L + κ_R) V
+        self.face_volume = []
+        for d in range(3):
+            pad = np.concatenate([np.take(self.kappa, [0], axis=d) * 0, self.kappa, np.take(self.kappa, [0], axis=d) * 0], axis=d)
+            n = grid.shape[d]
+            self.face_volume.append(0.5 * (np.take(pad, np.arange(n + 1), axis=d) + np.take(pad, np.arange(1, n + 2), axis=d))
+                                    * grid.cell_volume)
+
+    def check_inside(self, parcels: Parcels) -> None:
+        """Raise `ParcelError` if any parcel lies outside the fluid."""
+        ok = points_in_fluid(self.cells, self.geom, parcels.position)
+        if not ok.all():
+            bad = np.flatnonzero(~ok)
+            raise ParcelError(f"{len(bad)} parcels lie outside the fluid, e.g. parcel {bad[0]} at {parcels.position[bad[0]]}")
+
+    def deposit(self, parcels: Parcels):
+        """Backward estimation: ε_s and v_s per cell, drag coefficient β and β v_s per face.
+
+        Returns (eps_s, v_s (nx,ny,nz,3), beta (3 face arrays), beta_vs (3 face arrays)).
+        Σ_cells ε_s κV = Σ_parcels V_p to round-off: weights are renormalized over fluid cells,
+        small cells hand their share to their merge target, a cut cell filled beyond ε_s = 1 passes
+        its excess to its open neighbours, and no cell is clipped.
+        """
+        cells = self.cells
+        vol, mom, bsum, bvsum = _deposit(parcels.position, parcels.velocity, parcels.volume, parcels.drag,
+                                         parcels.status, self.lo, self.inv_h, self.shape, self.kappa,
+                                         self.aperture[0], self.aperture[1], self.aperture[2], self.reach)
+        target = cells.merge_target.ravel()
+        fluid = target >= 0
+        group_vol = np.bincount(target[fluid], weights=vol.ravel()[fluid], minlength=vol.size)
+        group_fluid = np.bincount(target[fluid], weights=cells.fluid_volume.ravel()[fluid], minlength=vol.size)
+        eps_s = np.zeros(vol.size)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            eps_s[fluid] = (group_vol / np.where(group_fluid > 0, group_fluid, 1.0))[target[fluid]]
+        v_s = np.zeros((vol.size, 3))
+        for d in range(3):
+            group_mom = np.bincount(target[fluid], weights=mom.reshape(-1, 3)[fluid, d], minlength=vol.size)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                v_s[fluid, d] = np.where(group_vol[target[fluid]] > 0,
+                                         group_mom[target[fluid]] / np.where(group_vol[target[fluid]] > 0,
+                                                                             group_vol[target[fluid]], 1.0), 0.0)
+        eps_s = _spread_overfull(eps_s.reshape(self.kappa.shape), cells).ravel()
+        beta = [np.where(self.face_volume[d] > 0, bsum[d] / np.where(self.face_volume[d] > 0, self.face_volume[d], 1.0), 0.0)
+                for d in range(3)]
+        beta_vs = [np.where(self.face_volume[d] > 0, bvsum[d] / np.where(self.face_volume[d] > 0, self.face_volume[d], 1.0), 0.0)
+                   for d in range(3)]
+        return eps_s.reshape(self.kappa.shape), v_s.reshape(self.kappa.shape + (3,)), beta, beta_vs
+
+    def advance(self, parcels: Parcels, dt: float, u_gas, p_gas, eps_s, v_s, rho_g: float, mu_g: float,
+                gravity) -> int:
+        """One parcel step (drag and body force, A_coll, move, walls); returns parcels that left."""
+        stress = self.settings.stress
+        field = stress.cell_field(eps_s)
+        grad = [_face_gradient(field, self.aperture[d], d, self.h[d]) for d in range(3)]
+        grad_p = [_face_gradient(p_gas, self.aperture[d], d, self.h[d]) for d in range(3)]
+        start = parcels.position.copy()
+        _advance(parcels.position, parcels.velocity, parcels.diameter, parcels.density, parcels.drag, parcels.status,
+                 float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.aperture[0], self.aperture[1],
+                 self.aperture[2], self.reach, u_gas[0].ravel(), u_gas[1].ravel(), u_gas[2].ravel(),
+                 grad_p[0].ravel(), grad_p[1].ravel(), grad_p[2].ravel(), eps_s.ravel(),
+                 v_s[..., 0].ravel(), v_s[..., 1].ravel(), v_s[..., 2].ravel(),
+                 grad[0].ravel(), grad[1].ravel(), grad[2].ravel(), self.drag_id, float(rho_g), float(mu_g),
+                 np.asarray(gravity, dtype=float), stress.parameters())
+        return collide(parcels.position, parcels.velocity, start, parcels.status, self.geom.triangles,
+                       self.geom.normals, self.outlet_facet, self.cells.facet_ptr, self.cells.facet_index,
+                       self.kappa, self.lo, self.hi, self.h, self.box_kind,
+                       float(self.settings.restitution_normal), float(self.settings.restitution_tangential))
+
+
+def _spread_overfull(eps_s, cells, limit=1.0):
+    """Move the solids volume above ``limit`` out of overfull cut cells into their open neighbours
+    (in proportion to the open face areas, up to the room the neighbours have); conservative."""
+    cut = (cells.volume_fraction > 0) & (cells.volume_fraction < 1)
+    if not np.any(cut & (eps_s > limit)):
+        return eps_s
+    vol = eps_s * cells.fluid_volume
+    room_cap = limit * cells.fluid_volume
+    grid = cells.grid
+    for i, j, k in np.argwhere(cut & (eps_s > limit)):
+        excess = vol[i, j, k] - room_cap[i, j, k]
+        nbrs, share = [], []
+        for d in range(3):
+            for side in (0, 1):
+                idx = [i, j, k]
+                idx[d] += 2 * side - 1
+                if not 0 <= idx[d] < grid.shape[d]:
+                    continue
+                face = [i, j, k]
+                face[d] += side
+                a = cells.area_fraction[d][tuple(face)] * grid.face_areas[d]
+                room = room_cap[tuple(idx)] - vol[tuple(idx)]
+                if a > 0 and room > 0:
+                    nbrs.append(tuple(idx))
+                    share.append(a)
+        if not nbrs:
+            continue
+        share = np.asarray(share) / np.sum(share)
+        for nb, s_ in zip(nbrs, share):
+            moved = min(excess * s_, room_cap[nb] - vol[nb])
+            vol[nb] += moved
+            vol[i, j, k] -= moved
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(cells.fluid_volume > 0, vol / np.where(cells.fluid_volume > 0, cells.fluid_volume, 1.0), 0.0)
+
+
+def _face_gradient(field, aperture, d, h):
+    """∂f/∂x_d on the d-faces: (f_R − f_L)/h on open interior faces, 0 on closed and box faces."""
+    n = field.shape[d]
+    grad = np.zeros(aperture.shape)
+    inner = [slice(None)] * 3
+    inner[d] = slice(1, n)
+    diff = (np.take(field, np.arange(1, n), axis=d) - np.take(field, np.arange(0, n - 1), axis=d)) / h
+    grad[tuple(inner)] = np.where(aperture[tuple(inner)] > 0, diff, 0.0)
+    return grad
+
+
+@njit(cache=True)
+def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, ax, ay, az, reach):
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    vol = np.zeros(nx * ny * nz)
+    mom = np.zeros((nx * ny * nz, 3))
+    bsum = (np.zeros((nx + 1) * ny * nz), np.zeros(nx * (ny + 1) * nz), np.zeros(nx * ny * (nz + 1)))
+    bvsum = (np.zeros((nx + 1) * ny * nz), np.zeros(nx * (ny + 1) * nz), np.zeros(nx * ny * (nz + 1)))
+    apertures = (ax, ay, az)
+    idx = np.empty(8, dtype=np.int64)
+    w = np.empty(8)
+    for n in range(position.shape[0]):
+        if status[n] != PARCEL_ACTIVE:
+            continue
+        x = position[n]
+        cell = locate(x, lo, inv_h, shape)
+        m = lattice_weights(x, -1, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
+        if m == 0:
+            m = 1
+            idx[0] = (cell[0] * ny + cell[1]) * nz + cell[2]
+            w[0] = 1.0
+        vp = volume[n]
+        for q in range(m):
+            vol[idx[q]] += w[q] * vp
+            for d in range(3):
+                mom[idx[q], d] += w[q] * vp * velocity[n, d]
+        coef = drag[n] * vp
+        for d in range(3):
+            m = lattice_weights(x, d, lo, inv_h, shape, kappa, apertures[d], reach, cell, idx, w)
+            for q in range(m):
+                bsum[d][idx[q]] += w[q] * coef
+                bvsum[d][idx[q]] += w[q] * coef * velocity[n, d]
+    return (vol.reshape((nx, ny, nz)), mom.reshape((nx, ny, nz, 3)),
+            (bsum[0].reshape((nx + 1, ny, nz)), bsum[1].reshape((nx, ny + 1, nz)), bsum[2].reshape((nx, ny, nz + 1))),
+            (bvsum[0].reshape((nx + 1, ny, nz)), bvsum[1].reshape((nx, ny + 1, nz)), bvsum[2].reshape((nx, ny, nz + 1))))
+
+
+@njit(cache=True)
+def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h, shape, kappa, ax, ay, az,
+             reach, ux, uy, uz, gpx, gpy, gpz, eps_s, vsx, vsy, vsz, gtx, gty, gtz, drag_id, rho_g, mu_g,
+             gravity, stress_params):
+    """Drag and body force (implicit), A_coll and the move, for every active parcel."""
+    idx = np.empty(8, dtype=np.int64)
+    w = np.empty(8)
+    u = np.empty(3)
+    gp = np.empty(3)
+    vs = np.empty(3)
+    gt = np.empty(3)
+    v_tilde = np.empty(3)
+    v_new = np.empty(3)
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    apertures = (ax, ay, az)
+    u_faces = (ux, uy, uz)
+    gp_faces = (gpx, gpy, gpz)
+    gt_faces = (gtx, gty, gtz)
+    for n in range(position.shape[0]):
+        if status[n] != PARCEL_ACTIVE:
+            continue
+        x = position[n]
+        cell = locate(x, lo, inv_h, shape)
+        for d in range(3):
+            m = lattice_weights(x, d, lo, inv_h, shape, kappa, apertures[d], reach, cell, idx, w)
+            u[d] = gather(u_faces[d], idx, w, m)
+            gp[d] = gather(gp_faces[d], idx, w, m)
+            gt[d] = gather(gt_faces[d], idx, w, m)
+        m = lattice_weights(x, -1, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
+        if m == 0:
+            m = 1
+            idx[0] = (cell[0] * ny + cell[1]) * nz + cell[2]
+            w[0] = 1.0
+        es = gather(eps_s, idx, w, m)
+        vs[0] = gather(vsx, idx, w, m)
+        vs[1] = gather(vsy, idx, w, m)
+        vs[2] = gather(vsz, idx, w, m)
+        slip = np.sqrt((u[0] - velocity[n, 0]) ** 2 + (u[1] - velocity[n, 1]) ** 2 + (u[2] - velocity[n, 2]) ** 2)
+        beta = drag_per_volume(drag_id, 1.0 - es, slip, diameter[n], rho_g, mu_g)
+        drag[n] = beta
+        rho_p = density[n]
+        rate = dt * beta / rho_p  # Δt / τ_p
+        for d in range(3):
+            v_tilde[d] = (velocity[n, d] + dt * (gravity[d] - gp[d] / rho_p) + rate * u[d]) / (1.0 + rate)
+        tau_p = rho_p / beta if beta > 0 else 1e300
+        correct_velocity(stress_params, v_tilde, vs, gt, es, rho_p, dt, tau_p, gravity, v_new)
+        for d in range(3):
+            velocity[n, d] = v_new[d]
+            position[n, d] = x[d] + dt * v_new[d]

@@ -1,0 +1,127 @@
+"""Frictional solid-stress models A_coll: the velocity correction Ṽ_p → V_p^{n+1} near close packing.
+
+Each model works from a cell field (τ or χ), its gradient on the open faces (zero through walls
+and closed faces) interpolated to the parcel, and the local mean solids velocity v_s.  Choose
+one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
+
+``"snider"`` — Snider (2001), isotropic stress (Harris & Crighton):
+    τ = P_s ε_s^β / max(ε_cp − ε_s, ϵ (1 − ε_s)),   δV = −Δt ∇τ / (ρ_p ε_s),
+    per direction k, where (∇τ)·e_k ≤ 0:  V'_k = min(δV_k, (1+γ)(v_s − Ṽ_p)_k),  V_k = max(V'_k, 0)
+    (and mirrored where (∇τ)·e_k > 0);  V^{n+1} = Ṽ_p + V.
+
+``"garg"`` — Garg et al. (2013, MFIX-PIC), colouring function χ = ε_s where ε_s ≥ ε_cp, else 0,
+    D = −∇χ gives only a direction.  As MFIX 2016 applied it, per direction d with D_d ≠ 0
+    (u = Ṽ_d, U = v_s,d, rel = u − U):
+      u·U > 0, u·D > 0 (leaving the pack):    |U| > |u| → u = U − e1 rel   ("bump")
+      u·U > 0, u·D ≤ 0 (moving into it):      |u| > |U| → u = U − e1 rel   ("rebound")
+                                              else        u = e2 u         ("slow down", case 1b)
+      u·U ≤ 0:                                U·D > 0   → u = U − e1 rel
+    and, with ``case_1a``, a parcel falling into a pack (D·g < 0, u·g > 0) always rebounds,
+    u = −e1 u — the fix the seed says made the solver unconditionally stable.
+
+``"mfix-exa"`` — the later MFIX / MFiX-Exa limiter: Snider's stress and per-direction limiter with
+    the drag implicit in the correction, δV = −Δt ∇τ / (ρ_p ε_s (1 + Δt/τ_p)), clipped against
+    (1+e)(v_s − Ṽ_p).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+NO_STRESS, SNIDER, GARG, MFIX_EXA = 0, 1, 2, 3
+STRESS_MODELS = {"none": NO_STRESS, "snider": SNIDER, "garg": GARG, "mfix-exa": MFIX_EXA}
+
+
+@dataclass(frozen=True)
+class StressModel:
+    """A solid-stress model and its parameters.
+
+    eps_cp : close-packed solids fraction ε_cp
+    pressure : P_s [Pa] (Snider, mfix-exa)
+    exponent : β of ε_s^β (Snider, mfix-exa)
+    nonsingular : ϵ of the denominator (Snider, mfix-exa)
+    restitution : γ (Snider) or e (mfix-exa) of the (1+γ)(v_s − Ṽ) clip
+    e1, e2 : Garg's frictional coefficients of restitution (recommended 0.3–0.6)
+    case_1a : Garg's "always rebound" fix (switch off to reproduce the failure the seed reports)
+    """
+
+    name: str = "garg"
+    eps_cp: float = 0.6
+    pressure: float = 100.0
+    exponent: float = 3.0
+    nonsingular: float = 1e-7
+    restitution: float = 0.0
+    e1: float = 0.3
+    e2: float = 0.5
+    case_1a: bool = True
+
+    def __post_init__(self):
+        if self.name not in STRESS_MODELS:
+            raise ValueError(f"unknown solid-stress model {self.name!r}; choose one of {sorted(STRESS_MODELS)}")
+        if not 0 < self.eps_cp < 1:
+            raise ValueError(f"close packing eps_cp must lie in (0, 1), not {self.eps_cp}")
+
+    @property
+    def model_id(self) -> int:
+        return STRESS_MODELS[self.name]
+
+    def cell_field(self, eps_s: np.ndarray) -> np.ndarray:
+        """τ (Snider, mfix-exa) or χ (Garg) per cell from the solids fraction."""
+        if self.model_id == GARG:
+            return np.where(eps_s >= self.eps_cp, eps_s, 0.0)
+        if self.model_id == NO_STRESS:
+            return np.zeros_like(eps_s)
+        denom = np.maximum(self.eps_cp - eps_s, self.nonsingular * (1.0 - eps_s))
+        return self.pressure * eps_s ** self.exponent / denom
+
+    def parameters(self) -> np.ndarray:
+        """Packed parameters for the kernels: [model, γ/e, e1, e2, case_1a]."""
+        return np.array([self.model_id, self.restitution, self.e1, self.e2, 1.0 if self.case_1a else 0.0])
+
+
+@njit(cache=True)
+def correct_velocity(params, v_tilde, v_s, grad, eps_s, rho_p, dt, tau_p, gravity, out):
+    """Apply the chosen model to one parcel: ``v_tilde`` → ``out`` (all (3,) arrays)."""
+    model = int(params[0])
+    for d in range(3):
+        out[d] = v_tilde[d]
+    if model == NO_STRESS:
+        return
+    if model == SNIDER or model == MFIX_EXA:
+        factor = 1.0 + params[1]
+        scale = dt / (rho_p * max(eps_s, 1e-6))
+        if model == MFIX_EXA:
+            scale /= 1.0 + dt / tau_p
+        for d in range(3):
+            dv = -scale * grad[d]
+            clip = factor * (v_s[d] - v_tilde[d])
+            if grad[d] <= 0.0:
+                corr = max(min(dv, clip), 0.0)
+            else:
+                corr = min(max(dv, clip), 0.0)
+            out[d] = v_tilde[d] + corr
+        return
+    e1, e2, case_1a = params[2], params[3], params[4] > 0.5
+    for d in range(3):
+        big_d = -grad[d]
+        if big_d == 0.0:
+            continue
+        u = v_tilde[d]
+        big_u = v_s[d]
+        rel = u - big_u
+        if u * big_u > 0.0:
+            if u * big_d > 0.0:
+                if abs(big_u) > abs(u):
+                    u = big_u - e1 * rel
+            elif abs(u) > abs(big_u):
+                u = big_u - e1 * rel
+            else:
+                u = e2 * u
+        elif big_u * big_d > 0.0:
+            u = big_u - e1 * rel
+        if case_1a and big_d * gravity[d] < 0.0 and u * gravity[d] > 0.0:
+            u = -e1 * u
+        out[d] = u

@@ -1,0 +1,230 @@
+"""Parcel–wall collisions: specular reflection off the facets a parcel crosses during a step.
+
+A parcel moving from X^n to X^{n+1} is tested against the facets listed for the cells the
+segment's bounding box covers (`CutCells.facet_ptr/facet_index`) and against the grid box faces
+that are solid walls.  At the first crossing the normal velocity reverses with restitution
+e_n and the tangential part keeps a fraction e_t; the rest of the displacement is reflected
+the same way, and the new segment is tested again (several bounces in one step: corners,
+wedges).  Facets tagged as outlets remove the parcel instead.  A parcel whose end point would
+still lie in a covered cell is put back where it started, its velocity reflected — so no
+parcel ever ends up outside the fluid.
+"""
+
+import numpy as np
+from numba import njit
+
+MAX_BOUNCES = 8
+BOX_WALL, BOX_OPEN, BOX_PERIODIC = 0, 1, 2
+PARCEL_ACTIVE, PARCEL_LEFT = 0, 1
+
+
+@njit(cache=True, inline="always")
+def segment_hits_triangle(p, q, a, b, c):
+    """Parameter t in (0, 1] where segment p→q crosses triangle abc, or -1 (Möller–Trumbore).
+
+    Edges are inclusive with a round-off margin, so a segment through a shared edge or vertex
+    hits at least one of the facets sharing it.
+    """
+    e1x, e1y, e1z = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    e2x, e2y, e2z = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    dx, dy, dz = q[0] - p[0], q[1] - p[1], q[2] - p[2]
+    px_, py_, pz_ = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
+    det = e1x * px_ + e1y * py_ + e1z * pz_
+    if det == 0.0:
+        return -1.0
+    inv = 1.0 / det
+    tx, ty, tz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
+    u = (tx * px_ + ty * py_ + tz * pz_) * inv
+    margin = 1e-10
+    if u < -margin or u > 1.0 + margin:
+        return -1.0
+    qx, qy, qz = ty * e1z - tz * e1y, tz * e1x - tx * e1z, tx * e1y - ty * e1x
+    v = (dx * qx + dy * qy + dz * qz) * inv
+    if v < -margin or u + v > 1.0 + margin:
+        return -1.0
+    t = (e2x * qx + e2y * qy + e2z * qz) * inv
+    if t <= 0.0 or t > 1.0:
+        return -1.0
+    return t
+
+
+@njit(cache=True)
+def collide(position, velocity, start, status, triangles, normals, outlet_facet, facet_ptr, facet_index,
+            kappa, lo, hi, h, box_kind, e_n, e_t):
+    """Reflect every parcel's step start → position off the walls it crosses (in place).
+
+    ``box_kind`` (3, 2): BOX_WALL, BOX_OPEN (parcels leave) or BOX_PERIODIC per box face.
+    Returns the number of parcels that left through outlets or open box faces.
+    """
+    nx, ny, nz = kappa.shape
+    n_left = 0
+    p = np.empty(3)
+    q = np.empty(3)
+    for n in range(position.shape[0]):
+        if status[n] != PARCEL_ACTIVE:
+            continue
+        for d in range(3):
+            p[d] = start[n, d]
+            q[d] = position[n, d]
+        last_facet = -1
+        for _bounce in range(MAX_BOUNCES):
+            # candidate facets: the cells of the segment's bounding box
+            i0 = min(max(int(np.floor((min(p[0], q[0]) - lo[0]) / h[0])), 0), nx - 1)
+            i1 = min(max(int(np.floor((max(p[0], q[0]) - lo[0]) / h[0])), 0), nx - 1)
+            j0 = min(max(int(np.floor((min(p[1], q[1]) - lo[1]) / h[1])), 0), ny - 1)
+            j1 = min(max(int(np.floor((max(p[1], q[1]) - lo[1]) / h[1])), 0), ny - 1)
+            k0 = min(max(int(np.floor((min(p[2], q[2]) - lo[2]) / h[2])), 0), nz - 1)
+            k1 = min(max(int(np.floor((max(p[2], q[2]) - lo[2]) / h[2])), 0), nz - 1)
+            t_hit = 2.0
+            f_hit = -1
+            for i in range(i0, i1 + 1):
+                for j in range(j0, j1 + 1):
+                    for k in range(k0, k1 + 1):
+                        c = (i * ny + j) * nz + k
+                        for m in range(facet_ptr[c], facet_ptr[c + 1]):
+                            f = facet_index[m]
+                            if f == last_facet:
+                                continue
+                            t = segment_hits_triangle(p, q, triangles[f, 0], triangles[f, 1], triangles[f, 2])
+                            if t > 0.0 and t < t_hit:
+                                # only a crossing from the fluid side (moving into the wall) counts
+                                dn = ((q[0] - p[0]) * normals[f, 0] + (q[1] - p[1]) * normals[f, 1]
+                                      + (q[2] - p[2]) * normals[f, 2])
+                                if dn > 0.0:
+                                    t_hit = t
+                                    f_hit = f
+            # box faces
+            box_axis = -1
+            box_side = 0
+            for d in range(3):
+                for side in range(2):
+                    if box_kind[d, side] == BOX_PERIODIC:
+                        continue
+                    plane = lo[d] if side == 0 else hi[d]
+                    dq = q[d] - p[d]
+                    if (side == 0 and q[d] < plane and dq < 0.0) or (side == 1 and q[d] > plane and dq > 0.0):
+                        t = (plane - p[d]) / dq
+                        if 0.0 <= t < t_hit:
+                            t_hit = max(t, 0.0)
+                            box_axis, box_side = d, side
+                            f_hit = -1
+            if f_hit < 0 and box_axis < 0:
+                break
+            if box_axis >= 0:
+                nrm0, nrm1, nrm2 = 0.0, 0.0, 0.0
+                if box_axis == 0:
+                    nrm0 = 1.0 if box_side == 1 else -1.0
+                elif box_axis == 1:
+                    nrm1 = 1.0 if box_side == 1 else -1.0
+                else:
+                    nrm2 = 1.0 if box_side == 1 else -1.0
+                leave = box_kind[box_axis, box_side] == BOX_OPEN
+                last_facet = -1
+            else:
+                nrm0, nrm1, nrm2 = normals[f_hit, 0], normals[f_hit, 1], normals[f_hit, 2]
+                leave = outlet_facet[f_hit]
+                last_facet = f_hit
+            if leave:
+                status[n] = PARCEL_LEFT
+                n_left += 1
+                break
+            # hit point, then the rest of the displacement and the velocity reflected
+            hx = p[0] + t_hit * (q[0] - p[0])
+            hy = p[1] + t_hit * (q[1] - p[1])
+            hz = p[2] + t_hit * (q[2] - p[2])
+            rx, ry, rz = q[0] - hx, q[1] - hy, q[2] - hz
+            rn = rx * nrm0 + ry * nrm1 + rz * nrm2
+            rx, ry, rz = e_t * (rx - rn * nrm0) - e_n * rn * nrm0, e_t * (ry - rn * nrm1) - e_n * rn * nrm1, \
+                e_t * (rz - rn * nrm2) - e_n * rn * nrm2
+            vn = velocity[n, 0] * nrm0 + velocity[n, 1] * nrm1 + velocity[n, 2] * nrm2
+            if vn > 0.0:
+                velocity[n, 0] = e_t * (velocity[n, 0] - vn * nrm0) - e_n * vn * nrm0
+                velocity[n, 1] = e_t * (velocity[n, 1] - vn * nrm1) - e_n * vn * nrm1
+                velocity[n, 2] = e_t * (velocity[n, 2] - vn * nrm2) - e_n * vn * nrm2
+            # step off the wall by a round-off margin so the next test starts on the fluid side
+            off = 1e-9 * min(h[0], min(h[1], h[2]))
+            p[0], p[1], p[2] = hx - off * nrm0, hy - off * nrm1, hz - off * nrm2
+            q[0], q[1], q[2] = p[0] + rx, p[1] + ry, p[2] + rz
+        if status[n] != PARCEL_ACTIVE:
+            continue
+        ci = min(max(int(np.floor((q[0] - lo[0]) / h[0])), 0), nx - 1)
+        cj = min(max(int(np.floor((q[1] - lo[1]) / h[1])), 0), ny - 1)
+        ck = min(max(int(np.floor((q[2] - lo[2]) / h[2])), 0), nz - 1)
+        if kappa[ci, cj, ck] <= 0.0:
+            # unresolved (e.g. more bounces than allowed): stay where the step started
+            for d in range(3):
+                q[d] = start[n, d]
+                velocity[n, d] = -e_n * velocity[n, d]
+        for d in range(3):
+            if box_kind[d, 0] == BOX_PERIODIC:
+                span = hi[d] - lo[d]
+                q[d] = lo[d] + (q[d] - lo[d]) % span
+            position[n, d] = q[d]
+    return n_left
+
+
+@njit(cache=True)
+def count_crossings(points, targets, triangles, facet_ptr, facet_index, lo, h, shape):
+    """Net signed crossings of each segment points[n] → targets[n] with the facets of the cells
+    in its bounding box; -999 where a crossing falls within round-off of a facet's edge (ambiguous).
+    """
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    out = np.zeros(points.shape[0], dtype=np.int64)
+    for n in range(points.shape[0]):
+        p = points[n]
+        q = targets[n]
+        i0 = min(max(int(np.floor((min(p[0], q[0]) - lo[0]) / h[0])), 0), nx - 1)
+        i1 = min(max(int(np.floor((max(p[0], q[0]) - lo[0]) / h[0])), 0), nx - 1)
+        j0 = min(max(int(np.floor((min(p[1], q[1]) - lo[1]) / h[1])), 0), ny - 1)
+        j1 = min(max(int(np.floor((max(p[1], q[1]) - lo[1]) / h[1])), 0), ny - 1)
+        k0 = min(max(int(np.floor((min(p[2], q[2]) - lo[2]) / h[2])), 0), nz - 1)
+        k1 = min(max(int(np.floor((max(p[2], q[2]) - lo[2]) / h[2])), 0), nz - 1)
+        seen = set()
+        total = 0
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                for k in range(k0, k1 + 1):
+                    c = (i * ny + j) * nz + k
+                    for m in range(facet_ptr[c], facet_ptr[c + 1]):
+                        f = facet_index[m]
+                        if f in seen:
+                            continue
+                        seen.add(f)
+                        a, b, cc = triangles[f, 0], triangles[f, 1], triangles[f, 2]
+                        t = segment_hits_triangle(p, q, a, b, cc)
+                        if t < 0:
+                            continue
+                        # barycentric margin: ambiguous if the hit is on an edge
+                        if _near_edge(p, q, t, a, b, cc):
+                            total = -999
+                            break
+                        total += 1
+                    if total == -999:
+                        break
+                if total == -999:
+                    break
+            if total == -999:
+                break
+        out[n] = total
+    return out
+
+
+@njit(cache=True, inline="always")
+def _near_edge(p, q, t, a, b, c):
+    x = np.empty(3)
+    for d in range(3):
+        x[d] = p[d] + t * (q[d] - p[d])
+    ab = b - a
+    ac = c - a
+    ax_ = x - a
+    d00 = ab @ ab
+    d01 = ab @ ac
+    d11 = ac @ ac
+    d20 = ax_ @ ab
+    d21 = ax_ @ ac
+    den = d00 * d11 - d01 * d01
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    u = 1.0 - v - w
+    tol = 1e-9
+    return u < tol or v < tol or w < tol
