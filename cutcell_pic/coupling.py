@@ -42,6 +42,11 @@ class MPPIC:
                 dt = min(dt, self.parcel_cfl / speed)
         return dt
 
+    def initial_state(self, **kwargs) -> GasState:
+        """Gas state whose ε_g already holds the parcels, so the first step sees no sudden ∂ε_g/∂t."""
+        eps_s = self.deposit()[0]
+        return self.gas.initial_state(eps_g=np.clip(1.0 - eps_s, MIN_GAS_FRACTION, 1.0), **kwargs)
+
     def deposit(self):
         eps_s, v_s, beta, beta_vs = self.particles.deposit(self.parcels)
         with np.errstate(invalid="ignore", divide="ignore"):

@@ -31,7 +31,7 @@ def drag_law_id(name: str) -> int:
         raise ValueError(f"unknown drag law {name!r}; choose one of {sorted(DRAG_LAWS)}") from None
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _sphere_cd_times_re(re):
     """C_d · Re for a sphere (Schiller–Naumann below Re = 1000, C_d = 0.44 above)."""
     if re < 1000.0:
@@ -39,7 +39,7 @@ def _sphere_cd_times_re(re):
     return 0.44 * re
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def drag_per_volume(law, eps_g, slip, diameter, rho_g, mu):
     """β̃ = β/ε_s [kg/m^3/s] for one particle: ``slip`` = |u_g − v_p|, ``eps_g`` the local gas fraction."""
     if law == NO_DRAG:

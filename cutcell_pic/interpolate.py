@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def reach_masks(kappa, ax, ay, az):
     """Per cell, a 27-bit mask of the cells of its 3×3×3 block it reaches through open faces.
 
@@ -64,7 +64,7 @@ def reach_masks(kappa, ax, ay, az):
     return masks
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def locate(x, lo, inv_h, shape):
     """Cell index of point x (clamped into the grid)."""
     i = min(max(int(np.floor((x[0] - lo[0]) * inv_h[0])), 0), shape[0] - 1)
@@ -73,7 +73,7 @@ def locate(x, lo, inv_h, shape):
     return i, j, k
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _axis_nodes(s, n_nodes):
     """Lower node and weight of the upper node along one axis (s in node units)."""
     if n_nodes == 1:
@@ -86,7 +86,7 @@ def _axis_nodes(s, n_nodes):
     return i0, s - i0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def lattice_weights(x, lattice, lo, inv_h, shape, kappa, aperture, reach, cell, idx, w):
     """Flat node indices ``idx[8]`` and weights ``w[8]`` of lattice ``lattice`` around point x.
 
@@ -137,14 +137,14 @@ def lattice_weights(x, lattice, lo, inv_h, shape, kappa, aperture, reach, cell, 
     return m
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _reached(mask, di, dj, dk):
     if di < -1 or di > 1 or dj < -1 or dj > 1 or dk < -1 or dk > 1:
         return False
     return (mask >> ((di + 1) * 9 + (dj + 1) * 3 + (dk + 1))) & 1 == 1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _face_reached(mask, d, di, dj, dk):
     """A d-face (offset from the point's cell) counts if the cell on either side is reached."""
     if _reached(mask, di, dj, dk):
@@ -156,7 +156,7 @@ def _face_reached(mask, d, di, dj, dk):
     return _reached(mask, di, dj, dk - 1)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def gather(field_flat, idx, w, m):
     total = 0.0
     for q in range(m):

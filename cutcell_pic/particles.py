@@ -376,7 +376,7 @@ def _face_gradient(field, aperture, d, h):
     return grad
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, ax, ay, az, reach):
     nx, ny, nz = shape[0], shape[1], shape[2]
     vol = np.zeros(nx * ny * nz)
@@ -412,7 +412,7 @@ def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, 
             (bvsum[0].reshape((nx + 1, ny, nz)), bvsum[1].reshape((nx, ny + 1, nz)), bvsum[2].reshape((nx, ny, nz + 1))))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h, shape, kappa, ax, ay, az,
              reach, ux, uy, uz, gpx, gpy, gpz, eps_s, vsx, vsy, vsz, gtx, gty, gtz, drag_id, rho_g, mu_g,
              gravity, stress_params):

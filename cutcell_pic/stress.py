@@ -43,7 +43,7 @@ class StressModel:
     pressure : P_s [Pa] (Snider, mfix-exa)
     exponent : β of ε_s^β (Snider, mfix-exa)
     nonsingular : ϵ of the denominator (Snider, mfix-exa)
-    restitution : γ (Snider) or e (mfix-exa) of the (1+γ)(v_s − Ṽ) clip
+    restitution : γ (Snider) or e (mfix-exa) of the (1+γ)(v_s − Ṽ) clip (MFIX-PIC default en1 = 0.85)
     e1, e2 : Garg's frictional coefficients of restitution (recommended 0.3–0.6)
     case_1a : Garg's "always rebound" fix (switch off to reproduce the failure the seed reports)
     """
@@ -53,7 +53,7 @@ class StressModel:
     pressure: float = 100.0
     exponent: float = 3.0
     nonsingular: float = 1e-7
-    restitution: float = 0.0
+    restitution: float = 0.85
     e1: float = 0.3
     e2: float = 0.5
     case_1a: bool = True
@@ -82,7 +82,7 @@ class StressModel:
         return np.array([self.model_id, self.restitution, self.e1, self.e2, 1.0 if self.case_1a else 0.0])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def correct_velocity(params, v_tilde, v_s, grad, eps_s, rho_p, dt, tau_p, gravity, out):
     """Apply the chosen model to one parcel: ``v_tilde`` → ``out`` (all (3,) arrays)."""
     model = int(params[0])

@@ -18,7 +18,7 @@ BOX_WALL, BOX_OPEN, BOX_PERIODIC = 0, 1, 2
 PARCEL_ACTIVE, PARCEL_LEFT = 0, 1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def segment_hits_triangle(p, q, a, b, c):
     """Parameter t in (0, 1] where segment p→q crosses triangle abc, or -1 (Möller–Trumbore).
 
@@ -48,7 +48,7 @@ def segment_hits_triangle(p, q, a, b, c):
     return t
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def collide(position, velocity, start, status, triangles, normals, outlet_facet, facet_ptr, facet_index,
             kappa, lo, hi, h, box_kind, e_n, e_t):
     """Reflect every parcel's step start → position off the walls it crosses (in place).
@@ -163,7 +163,7 @@ def collide(position, velocity, start, status, triangles, normals, outlet_facet,
     return n_left
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def count_crossings(points, targets, triangles, facet_ptr, facet_index, lo, h, shape):
     """Net signed crossings of each segment points[n] → targets[n] with the facets of the cells
     in its bounding box; -999 where a crossing falls within round-off of a facet's edge (ambiguous).
@@ -209,7 +209,7 @@ def count_crossings(points, targets, triangles, facet_ptr, facet_index, lo, h, s
     return out
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _near_edge(p, q, t, a, b, c):
     x = np.empty(3)
     for d in range(3):
