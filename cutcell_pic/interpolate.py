@@ -162,3 +162,48 @@ def gather(field_flat, idx, w, m):
     for q in range(m):
         total += w[q] * field_flat[idx[q]]
     return total
+
+
+@njit(cache=True, error_model="numpy")
+def interior_cells(kappa, ax, ay, az):
+    """Cells whose whole 3×3×3 block is regular fluid with every face open: there all eight
+    nodes of every lattice count, and `plain_weights` gives the same weights faster."""
+    nx, ny, nz = kappa.shape
+    ok = np.zeros((nx, ny, nz), dtype=np.bool_)
+    for i in range(1, nx - 1):
+        for j in range(1, ny - 1):
+            for k in range(1, nz - 1):
+                good = True
+                for a in range(i - 1, i + 2):
+                    for b in range(j - 1, j + 2):
+                        for c in range(k - 1, k + 2):
+                            if (kappa[a, b, c] < 1.0 or ax[a, b, c] < 1.0 or ax[a + 1, b, c] < 1.0
+                                    or ay[a, b, c] < 1.0 or ay[a, b + 1, c] < 1.0
+                                    or az[a, b, c] < 1.0 or az[a, b, c + 1] < 1.0):
+                                good = False
+                ok[i, j, k] = good
+    return ok
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def plain_weights(x, lattice, lo, inv_h, shape, idx, w):
+    """The eight trilinear nodes and weights of a lattice around x, with no wall checks."""
+    sy = shape[1] + (1 if lattice == 1 else 0)
+    sz = shape[2] + (1 if lattice == 2 else 0)
+    s0 = (x[0] - lo[0]) * inv_h[0] - (0.0 if lattice == 0 else 0.5)
+    s1 = (x[1] - lo[1]) * inv_h[1] - (0.0 if lattice == 1 else 0.5)
+    s2 = (x[2] - lo[2]) * inv_h[2] - (0.0 if lattice == 2 else 0.5)
+    i0 = int(np.floor(s0))
+    j0 = int(np.floor(s1))
+    k0 = int(np.floor(s2))
+    fx, fy, fz = s0 - i0, s1 - j0, s2 - k0
+    m = 0
+    for a in range(2):
+        wa = fx if a == 1 else 1.0 - fx
+        for b in range(2):
+            wb = fy if b == 1 else 1.0 - fy
+            for c in range(2):
+                idx[m] = ((i0 + a) * sy + j0 + b) * sz + k0 + c
+                w[m] = wa * wb * (fz if c == 1 else 1.0 - fz)
+                m += 1
+    return 8

@@ -23,7 +23,7 @@ from numba import njit
 from .cutcell import REGULAR, CutCells
 from .drag import drag_law_id, drag_per_volume
 from .errors import CutCellPicError
-from .interpolate import gather, lattice_weights, locate, reach_masks
+from .interpolate import gather, interior_cells, lattice_weights, locate, plain_weights, reach_masks
 from .stress import StressModel, correct_velocity
 from .walls import BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, collide, count_crossings
 
@@ -248,6 +248,7 @@ class ParticlePhase:
         self.kappa = cells.volume_fraction
         self.aperture = cells.area_fraction
         self.reach = reach_masks(self.kappa, *self.aperture)
+        self.interior = interior_cells(self.kappa, *self.aperture)
         self.box_kind = np.full((3, 2), BOX_WALL, dtype=np.int64)
         names = {"wall": BOX_WALL, "open": BOX_OPEN, "periodic": BOX_PERIODIC}
         for face, kind in settings.box_faces.items():
@@ -286,7 +287,8 @@ class ParticlePhase:
         cells = self.cells
         vol, mom, bsum, bvsum = _deposit(parcels.position, parcels.velocity, parcels.volume, parcels.drag,
                                          parcels.status, self.lo, self.inv_h, self.shape, self.kappa,
-                                         self.aperture[0], self.aperture[1], self.aperture[2], self.reach)
+                                         self.aperture[0], self.aperture[1], self.aperture[2], self.reach,
+                                         self.interior)
         target = cells.merge_target.ravel()
         fluid = target >= 0
         group_vol = np.bincount(target[fluid], weights=vol.ravel()[fluid], minlength=vol.size)
@@ -316,13 +318,13 @@ class ParticlePhase:
         grad = [_face_gradient(field, self.aperture[d], d, self.h[d]) for d in range(3)]
         grad_p = [_face_gradient(p_gas, self.aperture[d], d, self.h[d]) for d in range(3)]
         start = parcels.position.copy()
+        packs = [np.ascontiguousarray(np.stack([u_gas[d].ravel(), grad_p[d].ravel(), grad[d].ravel()], axis=1))
+                 for d in range(3)]
+        pack_c = np.ascontiguousarray(np.column_stack([eps_s.ravel(), v_s.reshape(-1, 3)]))
         _advance(parcels.position, parcels.velocity, parcels.diameter, parcels.density, parcels.drag, parcels.status,
                  float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.aperture[0], self.aperture[1],
-                 self.aperture[2], self.reach, u_gas[0].ravel(), u_gas[1].ravel(), u_gas[2].ravel(),
-                 grad_p[0].ravel(), grad_p[1].ravel(), grad_p[2].ravel(), eps_s.ravel(),
-                 v_s[..., 0].ravel(), v_s[..., 1].ravel(), v_s[..., 2].ravel(),
-                 grad[0].ravel(), grad[1].ravel(), grad[2].ravel(), self.drag_id, float(rho_g), float(mu_g),
-                 np.asarray(gravity, dtype=float), stress.parameters())
+                 self.aperture[2], self.reach, self.interior, packs[0], packs[1], packs[2], pack_c, self.drag_id,
+                 float(rho_g), float(mu_g), np.asarray(gravity, dtype=float), stress.parameters())
         return collide(parcels.position, parcels.velocity, start, parcels.status, self.geom.triangles,
                        self.geom.normals, self.outlet_facet, self.cells.facet_ptr, self.cells.facet_index,
                        self.kappa, self.lo, self.hi, self.h, self.box_kind,
@@ -377,7 +379,7 @@ def _face_gradient(field, aperture, d, h):
 
 
 @njit(cache=True, error_model="numpy")
-def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, ax, ay, az, reach):
+def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, ax, ay, az, reach, interior):
     nx, ny, nz = shape[0], shape[1], shape[2]
     vol = np.zeros(nx * ny * nz)
     mom = np.zeros((nx * ny * nz, 3))
@@ -391,7 +393,9 @@ def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, 
             continue
         x = position[n]
         cell = locate(x, lo, inv_h, shape)
-        m = lattice_weights(x, -1, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
+        plain = interior[cell[0], cell[1], cell[2]]
+        m = plain_weights(x, -1, lo, inv_h, shape, idx, w) if plain else \
+            lattice_weights(x, -1, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
         if m == 0:
             m = 1
             idx[0] = (cell[0] * ny + cell[1]) * nz + cell[2]
@@ -403,7 +407,8 @@ def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, 
                 mom[idx[q], d] += w[q] * vp * velocity[n, d]
         coef = drag[n] * vp
         for d in range(3):
-            m = lattice_weights(x, d, lo, inv_h, shape, kappa, apertures[d], reach, cell, idx, w)
+            m = plain_weights(x, d, lo, inv_h, shape, idx, w) if plain else \
+                lattice_weights(x, d, lo, inv_h, shape, kappa, apertures[d], reach, cell, idx, w)
             for q in range(m):
                 bsum[d][idx[q]] += w[q] * coef
                 bvsum[d][idx[q]] += w[q] * coef * velocity[n, d]
@@ -414,50 +419,70 @@ def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, 
 
 @njit(cache=True, error_model="numpy")
 def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h, shape, kappa, ax, ay, az,
-             reach, ux, uy, uz, gpx, gpy, gpz, eps_s, vsx, vsy, vsz, gtx, gty, gtz, drag_id, rho_g, mu_g,
-             gravity, stress_params):
-    """Drag and body force (implicit), A_coll and the move, for every active parcel."""
+             reach, interior, pack_x, pack_y, pack_z, pack_c, drag_id, rho_g, mu_g, gravity, stress_params):
+    """Drag and body force (implicit), A_coll and the move, for every active parcel.
+
+    pack_d (faces of axis d, 3): u_d, ∂p/∂x_d and the stress gradient's d-component;
+    pack_c (cells, 4): ε_s and v_s — packed so each node's values share a cache line.
+    """
     idx = np.empty(8, dtype=np.int64)
     w = np.empty(8)
-    u = np.empty(3)
-    gp = np.empty(3)
+    face = np.zeros(9)  # u, ∂p/∂x, stress gradient for d = 0, 1, 2
+    cellv = np.zeros(4)
     vs = np.empty(3)
     gt = np.empty(3)
     v_tilde = np.empty(3)
     v_new = np.empty(3)
     nx, ny, nz = shape[0], shape[1], shape[2]
-    apertures = (ax, ay, az)
-    u_faces = (ux, uy, uz)
-    gp_faces = (gpx, gpy, gpz)
-    gt_faces = (gtx, gty, gtz)
     for n in range(position.shape[0]):
         if status[n] != PARCEL_ACTIVE:
             continue
         x = position[n]
         cell = locate(x, lo, inv_h, shape)
-        for d in range(3):
-            m = lattice_weights(x, d, lo, inv_h, shape, kappa, apertures[d], reach, cell, idx, w)
-            u[d] = gather(u_faces[d], idx, w, m)
-            gp[d] = gather(gp_faces[d], idx, w, m)
-            gt[d] = gather(gt_faces[d], idx, w, m)
-        m = lattice_weights(x, -1, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
+        plain = interior[cell[0], cell[1], cell[2]]
+        m = plain_weights(x, 0, lo, inv_h, shape, idx, w) if plain else \
+            lattice_weights(x, 0, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
+        _gather_pack(pack_x, idx, w, m, face, 0)
+        m = plain_weights(x, 1, lo, inv_h, shape, idx, w) if plain else \
+            lattice_weights(x, 1, lo, inv_h, shape, kappa, ay, reach, cell, idx, w)
+        _gather_pack(pack_y, idx, w, m, face, 3)
+        m = plain_weights(x, 2, lo, inv_h, shape, idx, w) if plain else \
+            lattice_weights(x, 2, lo, inv_h, shape, kappa, az, reach, cell, idx, w)
+        _gather_pack(pack_z, idx, w, m, face, 6)
+        m = plain_weights(x, -1, lo, inv_h, shape, idx, w) if plain else \
+            lattice_weights(x, -1, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
         if m == 0:
             m = 1
             idx[0] = (cell[0] * ny + cell[1]) * nz + cell[2]
             w[0] = 1.0
-        es = gather(eps_s, idx, w, m)
-        vs[0] = gather(vsx, idx, w, m)
-        vs[1] = gather(vsy, idx, w, m)
-        vs[2] = gather(vsz, idx, w, m)
-        slip = np.sqrt((u[0] - velocity[n, 0]) ** 2 + (u[1] - velocity[n, 1]) ** 2 + (u[2] - velocity[n, 2]) ** 2)
+        _gather_pack(pack_c, idx, w, m, cellv, 0)
+        es = cellv[0]
+        for d in range(3):
+            vs[d] = cellv[1 + d]
+            gt[d] = face[3 * d + 2]
+        ux, uy, uz = face[0], face[3], face[6]
+        slip = np.sqrt((ux - velocity[n, 0]) ** 2 + (uy - velocity[n, 1]) ** 2 + (uz - velocity[n, 2]) ** 2)
         beta = drag_per_volume(drag_id, 1.0 - es, slip, diameter[n], rho_g, mu_g)
         drag[n] = beta
         rho_p = density[n]
         rate = dt * beta / rho_p  # Δt / τ_p
         for d in range(3):
-            v_tilde[d] = (velocity[n, d] + dt * (gravity[d] - gp[d] / rho_p) + rate * u[d]) / (1.0 + rate)
+            v_tilde[d] = (velocity[n, d] + dt * (gravity[d] - face[3 * d + 1] / rho_p) + rate * face[3 * d]) / (1.0 + rate)
         tau_p = rho_p / beta if beta > 0 else 1e300
         correct_velocity(stress_params, v_tilde, vs, gt, es, rho_p, dt, tau_p, gravity, v_new)
         for d in range(3):
             velocity[n, d] = v_new[d]
             position[n, d] = x[d] + dt * v_new[d]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _gather_pack(pack, idx, w, m, out, offset):
+    """out[offset + c] = Σ_q w_q pack[idx_q, c] for every column c of the pack."""
+    n_col = pack.shape[1]
+    for c in range(n_col):
+        out[offset + c] = 0.0
+    for q in range(m):
+        row = idx[q]
+        wq = w[q]
+        for c in range(n_col):
+            out[offset + c] += wq * pack[row, c]
