@@ -12,7 +12,7 @@ from .boundary import (BoundaryError, Inflow, PressureOutlet, SurfaceInflow, Sur
 from .gas import GasProperties, GasSolver, GasState, SolverError
 from .drag import DRAG_LAWS, terminal_velocity
 from .stress import STRESS_MODELS, StressModel
-from .particles import ParcelError, Parcels, ParticlePhase, ParticleSettings, points_in_fluid, seed_parcels
+from .particles import ParcelError, ParcelInlet, Parcels, ParticlePhase, ParticleSettings, points_in_fluid, seed_parcels
 from .coupling import MPPIC, CouplingError
 
 __version__ = "0.1.0"
@@ -24,6 +24,6 @@ __all__ = [
     "BoundaryError", "Wall", "Inflow", "PressureOutlet", "SurfaceInflow", "SurfaceOutlet", "select_facets",
     "GasProperties", "GasSolver", "GasState", "SolverError",
     "DRAG_LAWS", "terminal_velocity", "STRESS_MODELS", "StressModel",
-    "ParcelError", "Parcels", "ParticlePhase", "ParticleSettings", "points_in_fluid", "seed_parcels",
+    "ParcelError", "ParcelInlet", "Parcels", "ParticlePhase", "ParticleSettings", "points_in_fluid", "seed_parcels",
     "MPPIC", "CouplingError",
 ]

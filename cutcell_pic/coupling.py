@@ -26,12 +26,14 @@ class CouplingError(CutCellPicError, RuntimeError):
 class MPPIC:
     """Gas solver + particle phase + parcels, advanced together."""
 
-    def __init__(self, gas: GasSolver, particles: ParticlePhase, parcels: Parcels, parcel_cfl: float = 0.3):
+    def __init__(self, gas: GasSolver, particles: ParticlePhase, parcels: Parcels, parcel_cfl: float = 0.3,
+                 seed: int = 0):
         self.gas = gas
         self.particles = particles
         self.parcels = parcels
         self.parcel_cfl = parcel_cfl
         self.fields = None
+        self.rng = np.random.default_rng(seed)
 
     def stable_time_step(self, state: GasState, cfl: float = 0.5, dt_max: float = np.inf) -> float:
         """Smallest of the gas limit and the parcel limit |v_p| Δt ≤ parcel_cfl · h."""
@@ -67,7 +69,9 @@ class MPPIC:
                                       self.gas.gravity)
         if left:
             self.parcels.compact()
+        added = self.particles.inject(self.parcels, dt, self.rng)
         self.deposit()
+        info["parcels_added"] = added
         info["parcels_left"] = left
         info["max_solids_fraction"] = float(self.fields[0].max()) if self.fields[0].size else 0.0
         return info

@@ -217,6 +217,26 @@ def _sample_fluid(cells, geom, region, n, rng):
 
 
 @dataclass(frozen=True)
+class ParcelInlet:
+    """Parcels entering at a solids mass flow [kg/s] through a box-face patch or surface facets.
+
+    ``face`` ("z-", …) with an optional ``region = ((a_lo, b_lo), (a_hi, b_hi))`` in the face's
+    tangential coordinates, or ``facets`` (a mask or tag name).  New parcels carry ``weight``
+    particles of ``diameter`` and ``density`` and start with ``velocity`` (into the domain),
+    at a random depth within one step's travel behind the inlet.
+    """
+
+    mass_flow: float
+    diameter: float
+    density: float
+    weight: float
+    velocity: tuple = (0.0, 0.0, 0.0)
+    face: str | None = None
+    region: tuple | None = None
+    facets: object = None
+
+
+@dataclass(frozen=True)
 class ParticleSettings:
     """Choices of the particle phase: drag law, solid stress, wall restitution, box faces.
 
@@ -229,6 +249,7 @@ class ParticleSettings:
     restitution_tangential: float = 1.0
     box_faces: dict = field(default_factory=dict)
     outlet_facets: object = None
+    inlets: tuple = ()
 
 
 class ParticlePhase:
@@ -261,6 +282,12 @@ class ParticlePhase:
             from .boundary import resolve_facets
 
             self.outlet_facet = resolve_facets(geom, settings.outlet_facets)
+        self._inlet_carry = np.zeros(len(settings.inlets))
+        for inlet in settings.inlets:
+            if inlet.weight < 1.0:
+                raise ParcelError(f"inlet statistical weight {inlet.weight} below one")
+            if (inlet.face is None) == (inlet.facets is None):
+                raise ParcelError("a ParcelInlet needs exactly one of face and facets")
         # control volume of each face's momentum equation, 0.5 (κ_L + κ_R) V
         self.face_volume = []
         for d in range(3):
@@ -268,6 +295,61 @@ class ParticlePhase:
             n = grid.shape[d]
             self.face_volume.append(0.5 * (np.take(pad, np.arange(n + 1), axis=d) + np.take(pad, np.arange(1, n + 2), axis=d))
                                     * grid.cell_volume)
+
+    def inject(self, parcels: Parcels, dt: float, rng) -> int:
+        """Add the parcels the inlets deliver during ``dt`` (fractional parcels carry over)."""
+        added = 0
+        for n, inlet in enumerate(self.settings.inlets):
+            parcel_mass = inlet.weight * inlet.density * np.pi * inlet.diameter ** 3 / 6.0
+            self._inlet_carry[n] += inlet.mass_flow * dt / parcel_mass
+            count = int(self._inlet_carry[n])
+            if count == 0:
+                continue
+            pts = self._inlet_points(inlet, count, dt, rng)
+            self._inlet_carry[n] -= len(pts)
+            vel = np.broadcast_to(np.asarray(inlet.velocity, dtype=float), (len(pts), 3))
+            new = Parcels(pts, vel, inlet.diameter, inlet.density, inlet.weight)
+            for name in ("position", "velocity", "diameter", "density", "weight", "status", "drag"):
+                setattr(parcels, name, np.concatenate([getattr(parcels, name), getattr(new, name)]))
+            added += len(pts)
+        return added
+
+    def _inlet_points(self, inlet, count, dt, rng):
+        speed = float(np.linalg.norm(inlet.velocity))
+        depth = max(speed * dt, 1e-6 * float(self.h.min()))
+        pts = np.zeros((0, 3))
+        for _ in range(100):
+            if inlet.face is not None:
+                axis, side = "xyz".index(inlet.face[0]), "-+".index(inlet.face[1])
+                tang = [a for a in range(3) if a != axis]
+                lo_t = [self.lo[a] for a in tang]
+                hi_t = [self.hi[a] for a in tang]
+                if inlet.region is not None:
+                    lo_t = np.maximum(lo_t, inlet.region[0])
+                    hi_t = np.minimum(hi_t, inlet.region[1])
+                cand = np.zeros((2 * count, 3))
+                for c, a in enumerate(tang):
+                    cand[:, a] = lo_t[c] + rng.random(2 * count) * (hi_t[c] - lo_t[c])
+                inward = 1.0 if side == 0 else -1.0
+                cand[:, axis] = (self.lo[axis] if side == 0 else self.hi[axis]) + inward * rng.random(2 * count) * depth
+            else:
+                from .boundary import resolve_facets
+
+                mask = resolve_facets(self.geom, inlet.facets)
+                tri = self.geom.triangles[mask]
+                area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+                pick = rng.choice(len(tri), 2 * count, p=area / area.sum())
+                r1, r2 = rng.random(2 * count), rng.random(2 * count)
+                flip = r1 + r2 > 1
+                r1[flip], r2[flip] = 1 - r1[flip], 1 - r2[flip]
+                t = tri[pick]
+                cand = t[:, 0] + r1[:, None] * (t[:, 1] - t[:, 0]) + r2[:, None] * (t[:, 2] - t[:, 0])
+                cand -= self.geom.normals[mask][pick] * (rng.random(2 * count) * depth + 1e-9 * float(self.h.min()))[:, None]
+            ok = points_in_fluid(self.cells, self.geom, cand)
+            pts = np.concatenate([pts, cand[ok]])
+            if len(pts) >= count:
+                return pts[:count]
+        raise ParcelError(f"the inlet {inlet} has no fluid next to it: could place only {len(pts)} of {count} parcels")
 
     def check_inside(self, parcels: Parcels) -> None:
         """Raise `ParcelError` if any parcel lies outside the fluid."""
