@@ -11,7 +11,8 @@ from .boundary import INFLOW, OUTFLOW, WALL_NOSLIP, WALL_SLIP
 
 THETA_MIN = 1e-3  # smallest wall distance (in spacings) a velocity node may see
 
-LINK_NONE, LINK_NODE, LINK_DIRICHLET, LINK_NEUMANN = 0, 1, 2, 3
+LINK_NONE, LINK_NODE, LINK_DIRICHLET, LINK_NEUMANN, LINK_INFLOW = 0, 1, 2, 3, 4
+SURFACE_WALL, SURFACE_INFLOW, SURFACE_OUTLET = 0, 1, 2  # what a grid line crosses (a wall or a surface patch)
 
 
 @njit(cache=True, inline="always")
@@ -33,14 +34,18 @@ def _get(i, j, k, axis):
 
 
 @njit(cache=True)
-def _link(d, e, side, i, j, k, active, inside, aperture, theta, shape_c, periodic, box_kind, slip_walls):
+def _link(d, e, side, i, j, k, active, inside, aperture, theta, crossed, node_surface, shape_c, periodic,
+          box_kind, slip_walls):
     """The neighbour of velocity node (i, j, k) of component d in direction e (side ±1).
 
     Returns (kind, flat index of the neighbour node or -1, distance in spacings).  A node in
     the fluid sees the wall where the grid line crosses the surface (exact, from ray casting);
     a node whose face centre lies in the solid (open face, centre covered) sees the wall at half
     its open fraction.  Box faces: no-slip walls and inlets are walls half a spacing away,
-    free-slip walls and outlets zero-gradient.
+    free-slip walls and outlets zero-gradient.  Surface patches likewise: where the line crosses
+    an outlet facet (``crossed``; ``node_surface`` for a covered face centre) the link is
+    zero-gradient, where it crosses an inflow facet it is a wall moving at the inflow velocity
+    (LINK_INFLOW, a Dirichlet link whose value the caller supplies).
     """
     sx, sy, sz = active.shape
     n_e = shape_c[e]
@@ -75,11 +80,18 @@ def _link(d, e, side, i, j, k, active, inside, aperture, theta, shape_c, periodi
     if not inside[i, j, k]:
         if active[ii, jj, kk] and inside[ii, jj, kk]:
             return LINK_NODE, flat, 1.0
-        if slip_walls:
+        surface = node_surface[i, j, k]
+        if surface == SURFACE_OUTLET or (slip_walls and surface == SURFACE_WALL):
             return LINK_NEUMANN, -1, 1.0
-        return LINK_DIRICHLET, -1, max(0.5 * aperture[i, j, k], THETA_MIN)
+        kd = LINK_INFLOW if surface == SURFACE_INFLOW else LINK_DIRICHLET
+        return kd, -1, max(0.5 * aperture[i, j, k], THETA_MIN)
     th = theta[i, j, k]
     if th < 1.0:
+        surface = crossed[i, j, k]
+        if surface == SURFACE_OUTLET:
+            return LINK_NEUMANN, -1, 1.0
+        if surface == SURFACE_INFLOW:
+            return LINK_INFLOW, -1, max(th, THETA_MIN)
         if slip_walls:
             return LINK_NEUMANN, -1, 1.0
         return LINK_DIRICHLET, -1, max(th, THETA_MIN)
@@ -90,7 +102,8 @@ def _link(d, e, side, i, j, k, active, inside, aperture, theta, shape_c, periodi
 
 
 @njit(cache=True)
-def build_stencil(d, active, inside, aperture, theta_up, theta_dn, shape_c, periodic, box_lo, box_hi, slip_walls):
+def build_stencil(d, active, inside, aperture, theta_up, theta_dn, crossed_up, crossed_dn, node_surface, shape_c,
+                  periodic, box_lo, box_hi, slip_walls):
     """Static neighbourhood of every active velocity node of component d (the geometry does not move).
 
     Returns (nodes, nb, kind, dist, trans, cell_lo, cell_hi): for node n (flat index nodes[n] into
@@ -124,9 +137,10 @@ def build_stencil(d, active, inside, aperture, theta_up, theta_dn, shape_c, peri
                     for side in range(2):
                         sgn = 2 * side - 1
                         theta = theta_up[e] if side == 1 else theta_dn[e]
+                        crossed = crossed_up[e] if side == 1 else crossed_dn[e]
                         box = box_hi[e] if side == 1 else box_lo[e]
-                        kd, q, ds = _link(d, e, sgn, i, j, k, active, inside, aperture, theta, shape_c,
-                                          periodic, box, slip_walls)
+                        kd, q, ds = _link(d, e, sgn, i, j, k, active, inside, aperture, theta, crossed,
+                                          node_surface, shape_c, periodic, box, slip_walls)
                         kind[n, 2 * e + side] = kd
                         nb[n, 2 * e + side] = q
                         dist[n, 2 * e + side] = ds
@@ -160,7 +174,7 @@ def build_stencil(d, active, inside, aperture, theta_up, theta_dn, shape_c, peri
 
 
 @njit(cache=True)
-def momentum_system(d, nodes, nb, kind, dist, trans, cell_lo, cell_hi, compact, u_d, u_x, u_y, u_z,
+def momentum_system(d, nodes, nb, kind, dist, wall_u, trans, cell_lo, cell_hi, compact, u_d, u_x, u_y, u_z,
                     eps_f, beta_f, vs_f, p, spacing, rho, mu, g_d, dt, rows, cols, vals, diag_out, rhs_out):
     """Implicit momentum equations of the active nodes of component d (backward Euler):
 
@@ -169,8 +183,9 @@ def momentum_system(d, nodes, nb, kind, dist, trans, cell_lo, cell_hi, compact, 
 
     Shortley–Weller coefficients c_± = 2 / (h_± (h_+ + h_−)) per direction with the wall at its
     exact distance along the grid line; hybrid central/upwind advection (central where the cell
-    Péclet number is below 2).  Writes COO entries of the off-diagonal part, the diagonal and
-    the right-hand side; returns the number of entries.
+    Péclet number is below 2).  u_wall is 0 on walls and ``wall_u / ε_f`` on inflow facets
+    (``wall_u``: the superficial inflow velocity's d-component, per link).  Writes COO entries
+    of the off-diagonal part, the diagonal and the right-hand side; returns the number of entries.
     """
     flat_u = u_d.ravel()
     fx, fy, fz = u_x.ravel(), u_y.ravel(), u_z.ravel()
@@ -191,8 +206,9 @@ def momentum_system(d, nodes, nb, kind, dist, trans, cell_lo, cell_hi, compact, 
             h = spacing[e]
             km, kp = kind[n, 2 * e], kind[n, 2 * e + 1]
             hm, hp = dist[n, 2 * e] * h, dist[n, 2 * e + 1] * h
-            vm = up if km == LINK_NEUMANN else (0.0 if nb[n, 2 * e] < 0 else flat_u[nb[n, 2 * e]])
-            vp = up if kp == LINK_NEUMANN else (0.0 if nb[n, 2 * e + 1] < 0 else flat_u[nb[n, 2 * e + 1]])
+            vm = up if km == LINK_NEUMANN else (wall_u[n, 2 * e] / ef if nb[n, 2 * e] < 0 else flat_u[nb[n, 2 * e]])
+            vp = up if kp == LINK_NEUMANN else (wall_u[n, 2 * e + 1] / ef if nb[n, 2 * e + 1] < 0
+                                                else flat_u[nb[n, 2 * e + 1]])
             for side in range(2):
                 kd = kp if side == 1 else km
                 if kd == LINK_NEUMANN:

@@ -7,7 +7,9 @@
 Staggered (MAC) finite volumes: velocity components on the faces, pressure in the cells.
 Continuity uses the exact open face areas A·|f| and fluid volumes κV of `CutCells`; the
 viscous term sees the embedded wall at its exact distance along each grid line
-(Shortley–Weller), from ray casting the surface (`raycast`).  One step is a predictor with
+(Shortley–Weller), from ray casting the surface (`raycast`); where the line crosses a surface
+patch instead, the link is a wall moving at the inflow velocity −U n / ε_g (`SurfaceInflow`)
+or zero-gradient (`SurfaceOutlet`), as on the box faces.  One step is a predictor with
 drag and the viscous diagonal implicit, then a projection whose face coefficient ε_f/a_f
 carries the predictor's denominator, so packed beds (β Δt/ρ_g ≫ 1) stay stable at the
 convective time step and the corrected field satisfies discrete continuity to round-off.
@@ -97,6 +99,7 @@ class GasSolver:
         self.box_kind, self.box_value = box_face_patches(grid, box_patches)
         self.spacing = np.asarray(grid.spacing)
         self.face_areas = np.asarray(grid.face_areas)
+        self._surface_patches = [(p, resolve_facets(geom, p.facets)) for p in surface_patches]
         self._setup_faces()
         self._setup_stencils()
         self._setup_pressure_unknowns(merge_small_cells)
@@ -118,6 +121,7 @@ class GasSolver:
                                         f"two box faces differ by up to {np.max(np.abs(lo - hi)):.3g}")
         fluid = cells.volume_fraction > 0
         self.active, self.inside, self.theta_up, self.theta_dn = [], [], [], []
+        self.crossed_up, self.crossed_dn, self.node_surface = [], [], []
         for d in range(3):
             coords = [grid.cell_centers(a) for a in range(3)]
             coords[d] = grid.node_coordinates(d)
@@ -125,6 +129,10 @@ class GasSolver:
             self.inside.append(inside)
             self.theta_up.append(tuple(up))
             self.theta_dn.append(tuple(dn))
+            crossed_up, crossed_dn, node_surface = self._crossed_surfaces(coords, up, dn, d)
+            self.crossed_up.append(crossed_up)
+            self.crossed_dn.append(crossed_dn)
+            self.node_surface.append(node_surface)
             a = self.aperture[d]
             lower = np.concatenate([np.take(fluid, [0], axis=d), fluid], axis=d)
             upper = np.concatenate([fluid, np.take(fluid, [-1], axis=d)], axis=d)
@@ -158,6 +166,33 @@ class GasSolver:
                     raise BoundaryError(f"the {name} patch on {'xyz'[d]}{'-+'[side]} selects no open face: "
                                         f"the geometry closes the whole patch")
 
+    def _crossed_surfaces(self, coords, up, dn, d):
+        """Which surface (K.SURFACE_*) the nearest crossing up / down each grid line belongs to.
+
+        Returns (crossed_up, crossed_dn, node_surface): tuples over the direction e of int8
+        arrays at the d-nodes ``coords``, and for each node the surface nearest along its own
+        d-line (what covers a face centre that lies in the solid).  Patch facets are ray cast
+        on their own; the crossing that the whole surface reports nearest is a patch facet's
+        where the patch alone reports a crossing at the same place.
+        """
+        shape = tuple(len(c) for c in coords)
+        crossed_up = [np.zeros(shape, dtype=np.int8) for _ in range(3)]
+        crossed_dn = [np.zeros(shape, dtype=np.int8) for _ in range(3)]
+        for code, cls in ((K.SURFACE_INFLOW, SurfaceInflow), (K.SURFACE_OUTLET, SurfaceOutlet)):
+            mask = np.zeros(self.geom.n_facets, dtype=bool)
+            for patch, facets in self._surface_patches:
+                if isinstance(patch, cls):
+                    mask |= facets
+            if not mask.any():
+                continue
+            p_up, p_dn = _line_fractions(np.ascontiguousarray(self.geom.triangles[mask]),
+                                         np.ascontiguousarray(self.geom.normals[mask]), coords, self.periodic, self.grid)
+            for e in range(3):
+                crossed_up[e][(up[e] < 1.0) & (p_up[e] == up[e])] = code
+                crossed_dn[e][(dn[e] < 1.0) & (p_dn[e] == dn[e])] = code
+        node_surface = np.where(up[d] <= dn[d], crossed_up[d], crossed_dn[d]).astype(np.int8)
+        return tuple(crossed_up), tuple(crossed_dn), node_surface
+
     def _setup_stencils(self):
         """Neighbour tables of the velocity nodes, built once: the geometry does not move."""
         periodic = self.periodic.astype(np.bool_)
@@ -165,12 +200,60 @@ class GasSolver:
         box_hi = tuple(self.box_kind[(e, 1)] for e in range(3))
         self.stencil, self.compact = [], []
         for d in range(3):
-            st = K.build_stencil(d, self.active[d], self.inside[d], self.aperture[d], self.theta_up[d],
-                                 self.theta_dn[d], self.grid.shape, periodic, box_lo, box_hi, self.slip_walls)
+            nodes, nb, kind, dist, trans, cell_lo, cell_hi = K.build_stencil(
+                d, self.active[d], self.inside[d], self.aperture[d], self.theta_up[d], self.theta_dn[d],
+                self.crossed_up[d], self.crossed_dn[d], self.node_surface[d], self.grid.shape, periodic, box_lo,
+                box_hi, self.slip_walls)
+            wall_u = self._inflow_link_velocity(d, nodes, kind, dist)
             compact = np.full(self.active[d].size, -1, dtype=np.int64)
-            compact[st[0]] = np.arange(len(st[0]))
-            self.stencil.append(st)
+            compact[nodes] = np.arange(len(nodes))
+            self.stencil.append((nodes, nb, kind, dist, wall_u, trans, cell_lo, cell_hi))
             self.compact.append(compact)
+
+    def _inflow_link_velocity(self, d, nodes, kind, dist):
+        """(n_nodes, 6): the d-component of the superficial inflow velocity −U n on the inflow
+        links (the facets' area-weighted U n in the cell where the link meets them), 0 elsewhere."""
+        wall_u = np.zeros(kind.shape)
+        links = np.argwhere(kind == K.LINK_INFLOW)
+        if not len(links):
+            return wall_u
+        grid, cells = self.grid, self.cells
+        n = grid.n_cells
+        piece_cell = np.repeat(np.arange(n), np.diff(cells.facet_ptr))
+        flux = np.zeros((n, 3))  # Σ_pieces area · (−U n)
+        area = np.zeros(n)
+        for patch, facets in self._surface_patches:
+            if isinstance(patch, SurfaceInflow):
+                pieces = facets[cells.facet_index]
+                a = cells.facet_area[pieces]
+                np.add.at(flux, piece_cell[pieces], -(a * float(patch.velocity))[:, None]
+                          * self.geom.normals[cells.facet_index[pieces]])
+                np.add.at(area, piece_cell[pieces], a)
+        # where a link meets the patch: node + its distance along the link's axis
+        fshape = self.active[d].shape
+        ijk = np.stack(np.unravel_index(nodes[links[:, 0]], fshape), axis=1).astype(float)
+        point = np.asarray(grid.lo) + (ijk + 0.5) * self.spacing
+        point[:, d] -= 0.5 * self.spacing[d]
+        axis, side = links[:, 1] // 2, links[:, 1] % 2
+        rows = np.arange(len(links))
+        point[rows, axis] += (2 * side - 1) * dist[links[:, 0], links[:, 1]] * self.spacing[axis]
+        cell = np.clip(np.floor((point - np.asarray(grid.lo)) / self.spacing).astype(np.int64), 0,
+                       np.asarray(grid.shape) - 1)
+        # that cell's inflow pieces; where it has none (a crossing on a cell boundary), the 3x3x3 cells around
+        f3, a3 = flux.reshape(grid.shape + (3,)), area.reshape(grid.shape)
+        got_f, got_a = f3[cell[:, 0], cell[:, 1], cell[:, 2]], a3[cell[:, 0], cell[:, 1], cell[:, 2]]
+        missing = np.flatnonzero(got_a <= 0)
+        for offset in np.ndindex(3, 3, 3):
+            if not len(missing) or offset == (1, 1, 1):
+                continue
+            c = cell[missing] + np.array(offset) - 1
+            ok = np.all((c >= 0) & (c < np.asarray(grid.shape)), axis=1)
+            got_f[missing[ok]] += f3[c[ok, 0], c[ok, 1], c[ok, 2]]
+            got_a[missing[ok]] += a3[c[ok, 0], c[ok, 1], c[ok, 2]]
+        mean = flux.sum(axis=0) / max(area.sum(), 1e-300)  # the last resort: the patches' mean
+        velocity = np.where(got_a[:, None] > 0, got_f / np.where(got_a > 0, got_a, 1.0)[:, None], mean)
+        wall_u[links[:, 0], links[:, 1]] = velocity[:, d]
+        return wall_u
 
     def _setup_pressure_unknowns(self, merge):
         cells = self.cells
@@ -288,7 +371,7 @@ class GasSolver:
             if fast == 0.0:
                 continue
             h = self.spacing[d]
-            with np.errstate(divide="ignore"):
+            with np.errstate(divide="ignore", over="ignore"):  # a tiny speed: a limit of inf
                 per_face = np.where(speed > 0, (h / speed) * np.maximum(1.0, 2.0 * nu / (speed * h)), np.inf)
             limit = min(limit, float(per_face.min()))
         return min(dt_max, cfl * limit)
@@ -301,6 +384,12 @@ class GasSolver:
         Returns statistics (continuity residual, pressure-solve share).  Raises `SolverError`
         for a time step above the convective limit or a non-finite result.
         """
+        if not (np.isfinite(dt) and dt > 0):
+            raise SolverError(f"time step must be a positive number of seconds, not {dt!r}")
+        self._check_inputs(eps_g, beta, v_s)
+        # a NaN handed in (by the coupling, or from a state changed by hand) would reach every
+        # cell through the linear solves and be reported far from where it came from: name it here
+        self._check_finite(state, eps_g=eps_g, beta=beta, v_s=v_s)
         limit = self.stable_time_step(state, cfl=1.0)
         if dt > limit * (1 + 1e-9):
             raise SolverError(f"time step {dt:.4g} s exceeds the convective stability limit {limit:.4g} s "
@@ -345,7 +434,7 @@ class GasSolver:
         state.eps_g = eps_new.copy()
         state.time += dt
         state.n_steps += 1
-        self._check_finite(state)
+        self._check_finite(state, after_step=True)
         info["momentum_seconds"] = momentum_seconds
         info["continuity_residual"] = self.continuity_residual(state, source.reshape(shape), eps_f)
         info["dt"] = dt
@@ -356,7 +445,7 @@ class GasSolver:
         import time
 
         t0 = time.perf_counter()
-        nodes, nb, kind, dist, trans, cell_lo, cell_hi = self.stencil[d]
+        nodes, nb, kind, dist, wall_u, trans, cell_lo, cell_hi = self.stencil[d]
         n = len(nodes)
         if n == 0:
             return 0.0
@@ -365,7 +454,7 @@ class GasSolver:
         vals = np.empty(6 * n)
         diag = np.empty(n)
         rhs = np.empty(n)
-        m = K.momentum_system(d, nodes, nb, kind, dist, trans, cell_lo, cell_hi, self.compact[d], state.u[d],
+        m = K.momentum_system(d, nodes, nb, kind, dist, wall_u, trans, cell_lo, cell_hi, self.compact[d], state.u[d],
                               state.u[0], state.u[1], state.u[2], eps_f_d, beta_d, v_s_d, state.p, self.spacing,
                               self.rho, self.mu, float(self.gravity[d]), float(dt), rows, cols, vals, diag, rhs)
         matrix = sp.csc_matrix((np.concatenate([vals[:m], diag]),
@@ -492,13 +581,48 @@ class GasSolver:
         ref = max(float(total.max()) if total.size else 0.0, 1e-300)
         return float(np.max(np.abs(group)) / ref) if group.size else 0.0
 
-    def _check_finite(self, state: GasState):
-        for name, arr in (("u_x", state.u[0]), ("u_y", state.u[1]), ("u_z", state.u[2]), ("p", state.p)):
-            bad = ~np.isfinite(arr)
+    def _check_inputs(self, eps_g, beta, v_s):
+        """Shapes of the step's inputs; ε_g in (0, 1] in the fluid cells and β ≥ 0 (NaNs: `_check_finite`)."""
+        shape = self.grid.shape
+        if eps_g is not None:
+            e = np.asarray(eps_g, dtype=float)
+            if e.shape != shape:
+                raise SolverError(f"eps_g has shape {e.shape}, the grid has {shape} cells")
+            bad = (self.unknown >= 0) & ((e <= 0) | (e > 1 + 1e-9))
             if bad.any():
                 where = tuple(int(v) for v in np.argwhere(bad)[0])
-                raise SolverError(f"gas field {name} is not finite at index {where} at t = {state.time:.6g} s "
-                                  f"(step {state.n_steps})")
+                raise SolverError(f"eps_g must lie in (0, 1] in the fluid cells: {e[where]:.6g} at cell {where}")
+        for name, arrays in (("beta", beta), ("v_s", v_s)):
+            if arrays is None:
+                continue
+            if len(arrays) != 3:
+                raise SolverError(f"{name} must be three face arrays (x, y, z faces), not {len(arrays)}")
+            for d in range(3):
+                a = np.asarray(arrays[d], dtype=float)
+                if a.shape != face_shape(shape, d):
+                    raise SolverError(f"{name}[{d}] ({'xyz'[d]}-faces) has shape {a.shape}, "
+                                      f"not {face_shape(shape, d)}")
+                if name == "beta" and (a < 0).any():
+                    where = tuple(int(v) for v in np.argwhere(a < 0)[0])
+                    raise SolverError(f"drag coefficient beta[{d}] is negative ({a[where]:.6g}) at face {where}")
+
+    def _check_finite(self, state: GasState, eps_g=None, beta=None, v_s=None, after_step: bool = False):
+        """Raise `SolverError` naming the first non-finite entry of the state (or of the step's inputs)."""
+        fields = [(f"gas field {name}", arr) for name, arr in
+                  (("u_x", state.u[0]), ("u_y", state.u[1]), ("u_z", state.u[2]), ("p", state.p), ("eps_g", state.eps_g))]
+        if not after_step:
+            fields += [("eps_g passed to step", eps_g)]
+            fields += [(f"beta[{d}] passed to step", None if beta is None else beta[d]) for d in range(3)]
+            fields += [(f"v_s[{d}] passed to step", None if v_s is None else v_s[d]) for d in range(3)]
+        for name, arr in fields:
+            if arr is None:
+                continue
+            bad = ~np.isfinite(np.asarray(arr, dtype=float))
+            if bad.any():
+                where = tuple(int(v) for v in np.argwhere(bad)[0]) if bad.ndim else ()
+                when = (f"after step {state.n_steps}, at t = {state.time:.6g} s" if after_step else
+                        f"at the start of step {state.n_steps + 1}, t = {state.time:.6g} s")
+                raise SolverError(f"{name} is not finite at index {where} {when}")
 
     def flow_rate(self, state: GasState, axis: int, index: int) -> float:
         """Gas volume flow Σ A|f| ε_f u_f through the plane of ``axis``-faces number ``index`` [m^3/s]."""
@@ -531,6 +655,20 @@ def _copy_first_face_to_last(a, d):
     idx_first = [slice(None)] * 3
     idx_first[d] = 0
     a[tuple(idx_last)] = a[tuple(idx_first)]
+
+
+def _line_fractions(triangles, normals, coords, periodic, grid):
+    """Wall fractions (up/down along each axis) of the surface ``triangles`` at the nodes ``coords``."""
+    up, dn = [], []
+    for e in range(3):
+        ua, va = (e + 1) % 3, (e + 2) % 3
+        ptr, pos, _ = line_crossings(triangles, normals, e, coords[ua], coords[va])
+        period = (grid.hi[e] - grid.lo[e]) if periodic[e] else 0.0
+        u_, d_ = wall_fraction_on_lines(ptr, pos, coords[e], period)
+        order = [(ua, va, e).index(a) for a in range(3)]
+        up.append(np.ascontiguousarray(u_.reshape(len(coords[ua]), len(coords[va]), len(coords[e])).transpose(order)))
+        dn.append(np.ascontiguousarray(d_.reshape(len(coords[ua]), len(coords[va]), len(coords[e])).transpose(order)))
+    return up, dn
 
 
 def _node_geometry(geom, coords, periodic, grid):
