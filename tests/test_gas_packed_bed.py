@@ -1,0 +1,166 @@
+"""Fixed packed bed: the pressure drop of a uniform bed against the Ergun equation.
+
+Bed: ε_g = 0.4 everywhere, particles of diameter d, air (ρ = 1.2 kg/m³, μ = 1.8e-5 Pa s) at
+superficial velocity U.  β on every face from Ergun's form with the interstitial speed U/ε,
+
+    β = 150 μ (1−ε)² / (ε d²) + 1.75 ρ (1−ε) (U/ε) / d,
+
+so that the steady momentum balance ε ∂p/∂s = −β U/ε of uniform flow is Ergun's
+
+    Δp/L = 150 μ (1−ε)² U / (ε³ d²) + 1.75 ρ (1−ε) U² / (ε³ d).
+
+(a) a square column along z on the grid box (inflow through the z- box face, pressure outlet at
+z+, free-slip side walls); (b) the same column tilted 20° about y inside a larger grid box, its
+bottom and top facets selected by plane as `SurfaceInflow` / `SurfaceOutlet`, free-slip embedded
+walls.  Uniform flow along the column is an exact discrete solution in both (the open face areas
+close every cut cell, so ∇·u = 0 holds cell by cell for any uniform u parallel to the walls), so
+without small-cell merging the fitted gradient matches Ergun to ~1e-7.  With the default merging
+of small cut cells it is 0.8 % low at 16 cells across (see `test_tilted_bed_with_small_cell_merging`).
+"""
+
+import numpy as np
+import pytest
+import trimesh
+
+import cutcell_pic as cp
+
+EPS, RHO, MU = 0.4, 1.2, 1.8e-5
+W, L = 0.02, 0.10  # column width and length [m]
+TILT = np.radians(20.0)
+
+
+def ergun(u_sup, d_p):
+    return (150 * MU * (1 - EPS) ** 2 * u_sup / (EPS ** 3 * d_p ** 2)
+            + 1.75 * RHO * (1 - EPS) * u_sup ** 2 / (EPS ** 3 * d_p))
+
+
+def ergun_beta(grid, u_sup, d_p):
+    value = 150 * MU * (1 - EPS) ** 2 / (EPS * d_p ** 2) + 1.75 * RHO * (1 - EPS) * (u_sup / EPS) / d_p
+    return tuple(np.full(tuple(n + (a == d) for a, n in enumerate(grid.shape)), value) for d in range(3))
+
+
+def run_bed(solver, u_sup, d_p, n_steps):
+    grid = solver.grid
+    eps_g, beta = np.full(grid.shape, EPS), ergun_beta(grid, u_sup, d_p)
+    state = solver.initial_state(eps_g=eps_g)
+    # a fixed step (one factorisation): half the advective limit h/|u| of uniform flow, which
+    # leaves room for the faster gas along the walls of the merged-cell runs
+    dt = 0.5 * min(grid.spacing) / (u_sup / EPS)
+    for _ in range(n_steps):
+        info = solver.step(state, dt, eps_g=eps_g, beta=beta)
+        assert info["continuity_residual"] < 1e-10
+    return state
+
+
+# ------------------------------------------------------------------------ (a) aligned column
+def aligned_column(n_across=8, n_along=40):
+    """A vessel whose side walls lie on the grid's x/y box faces, open at both z ends of the grid."""
+    grid = cp.Grid((0.0, 0.0, 0.0), (W, W, L), (n_across, n_across, n_along))
+    box = trimesh.creation.box(extents=(W, W, 3 * L))
+    box.apply_translation((W / 2, W / 2, L / 2))
+    geom = cp.surface_geometry(box.vertices, box.faces, name="column")
+    return grid, cp.cut_cells(grid, geom), geom
+
+
+@pytest.mark.parametrize("u_sup, d_p, g", [(0.05, 1e-3, 0.0), (0.2, 1e-3, 0.0), (0.1, 0.5e-3, 0.0), (0.1, 1e-3, 9.81)])
+def test_aligned_bed_matches_ergun(u_sup, d_p, g):
+    """−dp/dz fitted over the middle third (minus the hydrostatic ρ g where gravity is on)
+    equals Ergun within 0.5 %; the gas moves at U/ε everywhere and leaves at the rate it entered."""
+    grid, cells, geom = aligned_column()
+    walls = [cp.Wall(face, slip=True) for face in ("x-", "x+", "y-", "y+")]
+    solver = cp.GasSolver(cells, geom, cp.GasProperties(density=RHO, viscosity=MU), gravity=(0.0, 0.0, -g),
+                          boundaries=[cp.Inflow("z-", velocity=u_sup), cp.PressureOutlet("z+", pressure=0.0)] + walls,
+                          embedded_wall="free-slip")
+    state = run_bed(solver, u_sup, d_p, n_steps=60)
+    z = grid.cell_centers(2)
+    middle = (z > L / 3) & (z < 2 * L / 3)
+    drop = -np.polyfit(z[middle], state.p.mean(axis=(0, 1))[middle], 1)[0] - RHO * g
+    assert abs(drop / ergun(u_sup, d_p) - 1) < 5e-3, f"Δp/L / Ergun - 1 = {drop / ergun(u_sup, d_p) - 1:.3e}"
+    assert np.ptp(state.p[:, :, grid.shape[2] // 2]) < 1e-9 * ergun(u_sup, d_p) * L  # flat across the column
+    assert np.allclose(state.u[2], u_sup / EPS, rtol=1e-9)
+    assert np.abs(state.u[0]).max() < 1e-9 * u_sup and np.abs(state.u[1]).max() < 1e-9 * u_sup
+    q = u_sup * W * W
+    assert solver.flow_rate(state, 2, grid.shape[2]) == pytest.approx(q, rel=1e-10)
+
+
+# ------------------------------------------------------------------------- (b) tilted column
+AXIS = np.array([np.sin(TILT), 0.0, np.cos(TILT)])  # z rotated by 20° about y
+
+
+@pytest.fixture(scope="module")
+def tilted_column():
+    box = trimesh.creation.box(extents=(W, W, L))
+    box.apply_transform(trimesh.transformations.rotation_matrix(TILT, (0, 1, 0)))
+    geom = cp.surface_geometry(box.vertices, box.faces, name="column")
+    return geom
+
+
+def tilted_grid(geom, n_across):
+    """Grid of W/n_across cells around the column, offset so that no wall lies on a grid plane."""
+    h = W / n_across
+    lo = geom.bounds[0] - 1.3 * h
+    shape = tuple(int(np.ceil((geom.bounds[1][d] - lo[d]) / h + 1.2)) for d in range(3))
+    return cp.Grid(tuple(lo), tuple(lo + h * np.array(shape)), shape)
+
+
+def tilted_bed(geom, n_across, merge, u_sup=0.1, d_p=1e-3):
+    grid = tilted_grid(geom, n_across)
+    cells = cp.cut_cells(grid, geom)
+    bottom = cp.select_facets(geom, plane=(-0.5 * L * AXIS, AXIS))
+    top = cp.select_facets(geom, plane=(0.5 * L * AXIS, AXIS))
+    solver = cp.GasSolver(cells, geom, cp.GasProperties(density=RHO, viscosity=MU),
+                          boundaries=[cp.SurfaceInflow(bottom, velocity=u_sup), cp.SurfaceOutlet(top, pressure=0.0)],
+                          embedded_wall="free-slip", merge_small_cells=merge)
+    state = run_bed(solver, u_sup, d_p, n_steps=25)
+    return solver, state, u_sup * geom.facet_areas[bottom].sum()
+
+
+def fitted_gradient(solver, state):
+    """∇p from a least-squares plane through the regular fluid cells of the middle third."""
+    cells = solver.cells
+    centroid = cells.fluid_centroid.reshape(-1, 3)
+    sel = ((solver.unknown.ravel() >= 0) & (cells.volume_fraction.ravel() == 1.0)
+           & (np.abs(centroid @ AXIS) < L / 6))
+    design = np.c_[centroid[sel], np.ones(sel.sum())]
+    return np.linalg.lstsq(design, state.p.ravel()[sel], rcond=None)[0][:3]
+
+
+def test_tilted_bed_matches_ergun(tilted_column):
+    """Without small-cell merging: the pressure gradient along the column axis equals Ergun
+    within 0.5 % (measured 5e-8), points along the axis (sin of the angle < 1e-4), and the gas
+    leaves through the top facets at the rate it entered through the bottom ones."""
+    solver, state, q = tilted_bed(tilted_column, 16, merge=False)
+    grad = fitted_gradient(solver, state)
+    along = -grad @ AXIS
+    assert abs(along / ergun(0.1, 1e-3) - 1) < 5e-3, f"{along / ergun(0.1, 1e-3) - 1:.3e}"
+    assert np.linalg.norm(np.cross(grad, AXIS)) < 1e-4 * np.linalg.norm(grad)
+    assert solver.surface_inflow.sum() == pytest.approx(q, rel=1e-12)
+    out = np.sum(solver.outlet_area * EPS * state.outlet_velocity)
+    assert out == pytest.approx(q, rel=1e-10)
+
+
+@pytest.fixture(scope="module")
+def merged_errors(tilted_column):
+    """Relative error of the axial gradient vs Ergun with the default merging, at 8 and 16 cells across."""
+    errors = {}
+    for n in (8, 16):
+        solver, state, _ = tilted_bed(tilted_column, n, merge=True)
+        errors[n] = -fitted_gradient(solver, state) @ AXIS / ergun(0.1, 1e-3) - 1
+    return errors
+
+
+@pytest.mark.xfail(strict=True, reason="merged small cells share one pressure, so the faces of a group's "
+                   "members see the group pressure at the wrong place and faces inside a group see no "
+                   "pressure gradient (no flow in a packed bed): the wall region carries too much gas and "
+                   "the gradient is first order in h, 0.82 % low at 16 cells across")
+def test_tilted_bed_with_small_cell_merging(merged_errors):
+    """The default solver (small cut cells merged into a neighbour): Ergun within 0.5 % at 16 across."""
+    assert abs(merged_errors[16]) < 5e-3, f"{merged_errors[16]:.3e}"
+
+
+def test_tilted_bed_merging_error_is_first_order(merged_errors):
+    """With merging the gradient error is O(h): −1.7 % at 8 and −0.82 % at 16 cells across
+    (ratio 2 ± 0.5), and below 2 % at both (a bound that catches a regression)."""
+    e8, e16 = merged_errors[8], merged_errors[16]
+    assert abs(e8) < 0.02 and abs(e16) < 0.02, (e8, e16)
+    assert 1.5 < e8 / e16 < 2.5, (e8, e16)
