@@ -75,12 +75,15 @@ class GasSolver:
         (SurfaceInflow, SurfaceOutlet); unnamed box faces are no-slip walls
     periodic : axes ("x", "y", "z") that wrap around (the geometry must be periodic too)
     embedded_wall : "no-slip" or "free-slip" for the gas on the geometry's surface
-    merge_small_cells : solve one pressure per merged small-cell group (see `merge_small_cells`)
+    merge_small_cells : solve one pressure per merged small-cell group (see `merge_small_cells`).
+        Off by default: the MAC projection divides by no cell volume, so small cells need no
+        merging here, and a shared group pressure makes drag-dominated (packed-bed) flow first-order
+        wrong at walls (tests/test_gas_packed_bed.py); the parcels' deposition uses the merge.
     """
 
     def __init__(self, cells: CutCells, geom: Geometry, properties: GasProperties = GasProperties(),
                  gravity=(0.0, 0.0, 0.0), boundaries=(), periodic=(), embedded_wall: str = "no-slip",
-                 merge_small_cells: bool = True):
+                 merge_small_cells: bool = False):
         if embedded_wall not in ("no-slip", "free-slip"):
             raise BoundaryError(f"embedded_wall must be 'no-slip' or 'free-slip', not {embedded_wall!r}")
         self.cells = cells
@@ -542,6 +545,12 @@ class GasSolver:
             keep = rows != 0
             rows, cols, vals = np.append(rows[keep], 0), np.append(cols[keep], 0), np.append(vals[keep], 1.0)
             rhs[0] = 0.0
+        empty = np.ones(n, dtype=bool)
+        empty[rows] = False  # a cell whose only open faces are walls: nothing to correct
+        if empty.any():
+            idx = np.flatnonzero(empty)
+            rows, cols, vals = np.append(rows, idx), np.append(cols, idx), np.append(vals, np.ones(len(idx)))
+            rhs[idx] = 0.0
         matrix = sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
         t1 = time.perf_counter()
         x = self._factor("pressure", matrix).solve(rhs)

@@ -295,6 +295,12 @@ class ParticlePhase:
             n = grid.shape[d]
             self.face_volume.append(0.5 * (np.take(pad, np.arange(n + 1), axis=d) + np.take(pad, np.arange(1, n + 2), axis=d))
                                     * grid.cell_volume)
+        self.inv_face_volume = [np.where(v > 0, 1.0 / np.where(v > 0, v, 1.0), 0.0) for v in self.face_volume]
+        # small-cell groups: each cell's merge target and its group's fluid volume
+        self.target = cells.merge_target.ravel().astype(np.int64)
+        fluid = self.target >= 0
+        group = np.bincount(self.target[fluid], weights=cells.fluid_volume.ravel()[fluid], minlength=grid.n_cells)
+        self.group_fluid = np.where(fluid, group[np.maximum(self.target, 0)], 0.0)
 
     def inject(self, parcels: Parcels, dt: float, rng) -> int:
         """Add the parcels the inlets deliver during ``dt`` (fractional parcels carry over)."""
@@ -366,42 +372,23 @@ class ParticlePhase:
         small cells hand their share to their merge target, a cut cell filled beyond ε_s = 1 passes
         its excess to its open neighbours, and no cell is clipped.
         """
-        cells = self.cells
         vol, mom, bsum, bvsum = _deposit(parcels.position, parcels.velocity, parcels.volume, parcels.drag,
                                          parcels.status, self.lo, self.inv_h, self.shape, self.kappa,
                                          self.aperture[0], self.aperture[1], self.aperture[2], self.reach,
                                          self.interior)
-        target = cells.merge_target.ravel()
-        fluid = target >= 0
-        group_vol = np.bincount(target[fluid], weights=vol.ravel()[fluid], minlength=vol.size)
-        group_fluid = np.bincount(target[fluid], weights=cells.fluid_volume.ravel()[fluid], minlength=vol.size)
-        eps_s = np.zeros(vol.size)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            eps_s[fluid] = (group_vol / np.where(group_fluid > 0, group_fluid, 1.0))[target[fluid]]
-        v_s = np.zeros((vol.size, 3))
-        for d in range(3):
-            group_mom = np.bincount(target[fluid], weights=mom.reshape(-1, 3)[fluid, d], minlength=vol.size)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                v_s[fluid, d] = np.where(group_vol[target[fluid]] > 0,
-                                         group_mom[target[fluid]] / np.where(group_vol[target[fluid]] > 0,
-                                                                             group_vol[target[fluid]], 1.0), 0.0)
-        eps_s = _spread_overfull(eps_s.reshape(self.kappa.shape), cells).ravel()
-        beta = [np.where(self.face_volume[d] > 0, bsum[d] / np.where(self.face_volume[d] > 0, self.face_volume[d], 1.0), 0.0)
-                for d in range(3)]
-        beta_vs = [np.where(self.face_volume[d] > 0, bvsum[d] / np.where(self.face_volume[d] > 0, self.face_volume[d], 1.0), 0.0)
-                   for d in range(3)]
-        return eps_s.reshape(self.kappa.shape), v_s.reshape(self.kappa.shape + (3,)), beta, beta_vs
+        eps_s, v_s = _group_average(vol.ravel(), mom.reshape(-1, 3), self.target, self.group_fluid)
+        eps_s = _spread_overfull(eps_s.reshape(self.kappa.shape), self.cells)
+        beta = [bsum[d] * self.inv_face_volume[d] for d in range(3)]
+        beta_vs = [bvsum[d] * self.inv_face_volume[d] for d in range(3)]
+        return eps_s, v_s.reshape(self.kappa.shape + (3,)), beta, beta_vs
 
     def advance(self, parcels: Parcels, dt: float, u_gas, p_gas, eps_s, v_s, rho_g: float, mu_g: float,
                 gravity) -> int:
         """One parcel step (drag and body force, A_coll, move, walls); returns parcels that left."""
         stress = self.settings.stress
-        field = stress.cell_field(eps_s)
-        grad = [_face_gradient(field, self.aperture[d], d, self.h[d]) for d in range(3)]
-        grad_p = [_face_gradient(p_gas, self.aperture[d], d, self.h[d]) for d in range(3)]
         start = parcels.position.copy()
-        packs = [np.ascontiguousarray(np.stack([u_gas[d].ravel(), grad_p[d].ravel(), grad[d].ravel()], axis=1))
-                 for d in range(3)]
+        field = stress.cell_field(eps_s)
+        packs = [_pack_faces(u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d])) for d in range(3)]
         pack_c = np.ascontiguousarray(np.column_stack([eps_s.ravel(), v_s.reshape(-1, 3)]))
         _advance(parcels.position, parcels.velocity, parcels.diameter, parcels.density, parcels.drag, parcels.status,
                  float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.aperture[0], self.aperture[1],
@@ -411,6 +398,55 @@ class ParticlePhase:
                        self.geom.normals, self.outlet_facet, self.cells.facet_ptr, self.cells.facet_index,
                        self.kappa, self.lo, self.hi, self.h, self.box_kind,
                        float(self.settings.restitution_normal), float(self.settings.restitution_tangential))
+
+
+@njit(cache=True, error_model="numpy")
+def _group_average(vol, mom, target, group_fluid):
+    """ε_s = (group solids volume) / (group fluid volume) and v_s = group momentum / volume, per cell."""
+    n = vol.shape[0]
+    gvol = np.zeros(n)
+    gmom = np.zeros((n, 3))
+    for c in range(n):
+        t = target[c]
+        if t >= 0:
+            gvol[t] += vol[c]
+            for d in range(3):
+                gmom[t, d] += mom[c, d]
+    eps_s = np.zeros(n)
+    v_s = np.zeros((n, 3))
+    for c in range(n):
+        t = target[c]
+        if t < 0 or group_fluid[c] <= 0.0:
+            continue
+        eps_s[c] = gvol[t] / group_fluid[c]
+        if gvol[t] > 0.0:
+            for d in range(3):
+                v_s[c, d] = gmom[t, d] / gvol[t]
+    return eps_s, v_s
+
+
+@njit(cache=True, error_model="numpy")
+def _pack_faces(u_d, p, stress_field, aperture, d, h):
+    """(faces, 3) columns: u_d, ∂p/∂x_d and ∂(stress field)/∂x_d on the d-faces.
+
+    Gradients are (f_R − f_L)/h on open interior faces and zero on closed and box faces
+    (zero gradient through walls).
+    """
+    sx, sy, sz = aperture.shape
+    out = np.zeros((sx * sy * sz, 3))
+    n_d = p.shape[d]
+    m = 0
+    for i in range(sx):
+        for j in range(sy):
+            for k in range(sz):
+                out[m, 0] = u_d[i, j, k]
+                q = i if d == 0 else (j if d == 1 else k)
+                if 0 < q < n_d and aperture[i, j, k] > 0.0:
+                    li, lj, lk = (i - 1, j, k) if d == 0 else ((i, j - 1, k) if d == 1 else (i, j, k - 1))
+                    out[m, 1] = (p[i, j, k] - p[li, lj, lk]) / h
+                    out[m, 2] = (stress_field[i, j, k] - stress_field[li, lj, lk]) / h
+                m += 1
+    return out
 
 
 def _spread_overfull(eps_s, cells, limit=1.0):
@@ -447,17 +483,6 @@ def _spread_overfull(eps_s, cells, limit=1.0):
             vol[i, j, k] -= moved
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(cells.fluid_volume > 0, vol / np.where(cells.fluid_volume > 0, cells.fluid_volume, 1.0), 0.0)
-
-
-def _face_gradient(field, aperture, d, h):
-    """∂f/∂x_d on the d-faces: (f_R − f_L)/h on open interior faces, 0 on closed and box faces."""
-    n = field.shape[d]
-    grad = np.zeros(aperture.shape)
-    inner = [slice(None)] * 3
-    inner[d] = slice(1, n)
-    diff = (np.take(field, np.arange(1, n), axis=d) - np.take(field, np.arange(0, n - 1), axis=d)) / h
-    grad[tuple(inner)] = np.where(aperture[tuple(inner)] > 0, diff, 0.0)
-    return grad
 
 
 @njit(cache=True, error_model="numpy")

@@ -149,17 +149,9 @@ def merged_errors(tilted_column):
     return errors
 
 
-@pytest.mark.xfail(strict=True, reason="merged small cells share one pressure, so the faces of a group's "
-                   "members see the group pressure at the wrong place and faces inside a group see no "
-                   "pressure gradient (no flow in a packed bed): the wall region carries too much gas and "
-                   "the gradient is first order in h, 0.82 % low at 16 cells across")
-def test_tilted_bed_with_small_cell_merging(merged_errors):
-    """The default solver (small cut cells merged into a neighbour): Ergun within 0.5 % at 16 across."""
-    assert abs(merged_errors[16]) < 5e-3, f"{merged_errors[16]:.3e}"
-
-
 def test_tilted_bed_merging_error_is_first_order(merged_errors):
-    """With merging the gradient error is O(h): −1.7 % at 8 and −0.82 % at 16 cells across
+    """With the pressure merged over small-cell groups (an option, off by default) the gradient
+    error is O(h): −1.7 % at 8 and −0.82 % at 16 cells across
     (ratio 2 ± 0.5), and below 2 % at both (a bound that catches a regression)."""
     e8, e16 = merged_errors[8], merged_errors[16]
     assert abs(e8) < 0.02 and abs(e16) < 0.02, (e8, e16)

@@ -1,0 +1,123 @@
+"""Throughput of the whole particle phase: parcel-steps per second at 10⁴, 10⁵ and 10⁶ parcels.
+
+One step = deposition (ε_s, v_s, drag to the faces) + interpolation, implicit drag, Garg's
+frictional correction, the move and the facet/box wall collisions — everything the parcels cost
+in an MPPIC step except the gas solve.  Two scenes: a box (no cut cells) and the conical hopper
+(geometries/hopper.stl, parcels against cut walls).  One core (NUMBA_NUM_THREADS=1), after JIT
+warm-up, parcels sorted by cell once before timing; the gas is at rest with hydrostatic pressure.
+
+    python benchmarks/bench_parcels.py [--quick]
+
+Writes benchmarks/results/parcels_throughput.csv and .png; prints the table and the fitted
+exponent of time per step against parcel count.
+"""
+
+import os
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import csv  # noqa: E402
+import datetime  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import cutcell_pic as cp  # noqa: E402
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+RESULTS = os.path.join(HERE, "results")
+
+
+def scene(name):
+    if name == "box":
+        geom = cp.empty_geometry()
+        grid = cp.Grid((0, 0, 0), (0.2, 0.2, 0.4), (32, 32, 64))
+        region = ((0, 0, 0), (0.2, 0.2, 0.2))
+    else:
+        geom = cp.load_geometry(os.path.join(HERE, "..", "geometries", "hopper.stl"))
+        lo, hi = geom.bounds
+        grid = cp.Grid(lo - 0.005, hi + 0.005, (32, 32, 64))
+        region = (lo, (hi[0], hi[1], 0.25))
+    return geom, grid, cp.cut_cells(grid, geom), region
+
+
+def measure(name, n_parcels, steps):
+    geom, grid, cells, region = scene(name)
+    rng = np.random.default_rng(0)
+    fluid_cells = float(cells.volume_fraction.sum())
+    parcels = cp.seed_parcels(cells, geom, region, 0.4, 1e-3, 2500.0, parcels_per_cell=n_parcels / (fluid_cells / 2),
+                              rng=rng, velocity=(0.0, 0.0, -0.1))
+    parcels.velocity += rng.normal(0, 0.05, parcels.velocity.shape)
+    phase = cp.ParticlePhase(cells, geom, cp.ParticleSettings(drag_law="gidaspow", stress=cp.StressModel("garg")))
+    u = [np.zeros(a.shape) for a in cells.area_fraction]
+    p = -1.2 * 9.81 * grid.cell_center_points()[..., 2]
+    parcels.sort_by_cell(grid)
+    dt = 2e-4
+    eps_s, v_s, _, _ = phase.deposit(parcels)
+    phase.advance(parcels, dt, u, p, eps_s, v_s, 1.2, 1.8e-5, (0, 0, -9.81))  # warm-up / JIT
+    t_dep = t_adv = 0.0
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        eps_s, v_s, _, _ = phase.deposit(parcels)
+        t1 = time.perf_counter()
+        phase.advance(parcels, dt, u, p, eps_s, v_s, 1.2, 1.8e-5, (0, 0, -9.81))
+        t2 = time.perf_counter()
+        t_dep += t1 - t0
+        t_adv += t2 - t1
+    n = len(parcels)
+    per_step = (t_dep + t_adv) / steps
+    return {"scene": name, "parcels": n, "cells": grid.n_cells, "steps": steps,
+            "seconds_per_step": per_step, "deposit_share": t_dep / (t_dep + t_adv),
+            "parcel_steps_per_second": n / per_step}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="10³–10⁴ parcels, a few steps (smoke test)")
+    args = ap.parse_args()
+    counts = (1_000, 10_000) if args.quick else (10_000, 100_000, 1_000_000)
+    rows = []
+    for name in ("box", "hopper"):
+        for n in counts:
+            steps = max(3, min(50, int(2e6 / n)))
+            row = measure(name, n, steps)
+            row.update({"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+                        "numba_threads": os.environ["NUMBA_NUM_THREADS"], "date": datetime.date.today().isoformat()})
+            rows.append(row)
+            print(f"{name:7s} {row['parcels']:>9d} parcels  {row['parcel_steps_per_second']:.3g} parcel-steps/s  "
+                  f"({row['seconds_per_step'] * 1e3:.2f} ms/step, deposit {100 * row['deposit_share']:.0f}%)")
+    for name in ("box", "hopper"):
+        sel = [r for r in rows if r["scene"] == name]
+        slope = np.polyfit(np.log([r["parcels"] for r in sel]), np.log([r["seconds_per_step"] for r in sel]), 1)[0]
+        print(f"{name}: time per step ∝ parcels^{slope:.2f}")
+    if args.quick:
+        return
+    os.makedirs(RESULTS, exist_ok=True)
+    with open(os.path.join(RESULTS, "parcels_throughput.csv"), "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name in ("box", "hopper"):
+        sel = [r for r in rows if r["scene"] == name]
+        ax.loglog([r["parcels"] for r in sel], [r["parcel_steps_per_second"] for r in sel], "o-", label=name)
+    ax.axhline(1e7, color="grey", ls="--", label="target 10⁷")
+    ax.set_xlabel("parcels")
+    ax.set_ylabel("parcel-steps per second (one core)")
+    ax.set_title("particle phase throughput (deposit + drag + stress + move + walls)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.path.join(RESULTS, "parcels_throughput.png"), dpi=120)
+
+
+if __name__ == "__main__":
+    main()
