@@ -356,3 +356,38 @@ def correct_velocity(d, u_d, u_star, coef, active_or_out, dp, spacing, periodic)
                 else:
                     grad = (dp[i, j, k] - dp[li, lj, lk]) / h
                 u_d[i, j, k] = u_star[i, j, k] - coef[i, j, k] * grad
+
+
+@njit(cache=True)
+def gauss_seidel(rows, cols, vals, diag, rhs, x, tol, max_sweeps):
+    """Solve (diag + off-diagonal COO entries, grouped by row) x = rhs in place by Gauss–Seidel.
+
+    Tried only when the rows are diagonally dominant by a factor of two or more (then each sweep
+    cuts the error at least in half); returns True when the largest update falls below
+    ``tol`` × max |x|, False (x unusable) otherwise.
+    """
+    n = diag.shape[0]
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for e in range(rows.shape[0]):
+        ptr[rows[e] + 1] += 1
+    for r in range(n):
+        ptr[r + 1] += ptr[r]
+        off = 0.0
+        for e in range(ptr[r], ptr[r + 1]):
+            off += abs(vals[e])
+        if 2.0 * off > diag[r]:
+            return False
+    for _ in range(max_sweeps):
+        change = 0.0
+        size = 0.0
+        for r in range(n):
+            acc = rhs[r]
+            for e in range(ptr[r], ptr[r + 1]):
+                acc -= vals[e] * x[cols[e]]
+            new = acc / diag[r]
+            change = max(change, abs(new - x[r]))
+            size = max(size, abs(new))
+            x[r] = new
+        if change <= tol * size:
+            return True
+    return False

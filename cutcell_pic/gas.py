@@ -460,10 +460,15 @@ class GasSolver:
         m = K.momentum_system(d, nodes, nb, kind, dist, wall_u, trans, cell_lo, cell_hi, self.compact[d], state.u[d],
                               state.u[0], state.u[1], state.u[2], eps_f_d, beta_d, v_s_d, state.p, self.spacing,
                               self.rho, self.mu, float(self.gravity[d]), float(dt), rows, cols, vals, diag, rhs)
-        matrix = sp.csc_matrix((np.concatenate([vals[:m], diag]),
-                                (np.concatenate([rows[:m], np.arange(n)]), np.concatenate([cols[:m], np.arange(n)]))),
-                               shape=(n, n))
-        solution = self._factor(("momentum", d), matrix).solve(rhs) if m else rhs / diag
+        # small Δt (MPPIC): inertia and drag dominate the diagonal and Gauss–Seidel converges in a
+        # few sweeps; near steady viscous flow (large Δt) a sparse LU is faster
+        solution = state.u[d].reshape(-1)[nodes].copy()
+        converged = m == 0 or K.gauss_seidel(rows[:m], cols[:m], vals[:m], diag, rhs, solution, 1e-13, 50)
+        if not converged:
+            matrix = sp.csc_matrix((np.concatenate([vals[:m], diag]),
+                                    (np.concatenate([rows[:m], np.arange(n)]), np.concatenate([cols[:m], np.arange(n)]))),
+                                   shape=(n, n))
+            solution = self._factor(("momentum", d), matrix).solve(rhs)
         u_star_d.reshape(-1)[nodes] = solution
         # the projection sees inertia and drag (both diagonal), not the viscous operator: an
         # incremental projection, stable for any Δt (a viscous diagonal there would make it SIMPLE)
@@ -542,7 +547,7 @@ class GasSolver:
             vals = np.concatenate([vals, self.outlet_area * out_eps * out_coef / self.outlet_distance])
             np.subtract.at(rhs, r, self.outlet_area * out_eps * out_u_star)
         if not self.has_pressure_reference:  # closed or periodic: pin p' = 0 in the first unknown
-            keep = rows != 0
+            keep = (rows != 0) & (cols != 0)  # p'_0 = 0: drop its row and column (keeps the matrix symmetric)
             rows, cols, vals = np.append(rows[keep], 0), np.append(cols[keep], 0), np.append(vals[keep], 1.0)
             rhs[0] = 0.0
         empty = np.ones(n, dtype=bool)
@@ -553,10 +558,26 @@ class GasSolver:
             rhs[idx] = 0.0
         matrix = sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
         t1 = time.perf_counter()
-        x = self._factor("pressure", matrix).solve(rhs)
+        x = self._solve_spd("pressure", matrix, rhs)
         t2 = time.perf_counter()
         dp = np.where(self.unknown >= 0, x[np.maximum(self.unknown, 0)], 0.0)
         return dp, {"assembly_seconds": t1 - t0, "solve_seconds": t2 - t1}
+
+    def _solve_spd(self, name, matrix, rhs):
+        """Solve a symmetric positive definite system: conjugate gradients preconditioned by the
+        last LU factorization while it still works (ε_g and β change little per step), else a
+        fresh LU.  Converged to 1e-13 of |rhs|, so continuity holds to round-off."""
+        cached = self._factors.get(name)
+        if cached is not None and cached[1].shape == matrix.shape:
+            key = (matrix.indptr.tobytes(), matrix.indices.tobytes(), matrix.data.tobytes())
+            if key == cached[0]:
+                return cached[1].solve(rhs)
+            lu = cached[1]
+            preconditioner = spla.LinearOperator(matrix.shape, matvec=lu.solve, dtype=float)
+            x, info = spla.cg(matrix, rhs, x0=lu.solve(rhs), rtol=1e-13, atol=0.0, maxiter=12, M=preconditioner)
+            if info == 0:
+                return x
+        return self._factor(name, matrix).solve(rhs)
 
     def _factor(self, name, matrix):
         """Sparse LU of ``matrix``, reused while the matrix is unchanged (constant ε_g, β and Δt)."""

@@ -131,7 +131,10 @@ def seed_parcels(cells: CutCells, geom, region, solids_fraction: float, diameter
     """Fill the fluid part of ``region`` (a (lo, hi) box or a callable mask of points) to
     ``solids_fraction`` with parcels at seeded random positions, none outside the fluid.
 
-    Give either ``parcels_per_cell`` (the weight follows) or the statistical ``weight``.
+    Give either ``parcels_per_cell`` (the weight follows) or the statistical ``weight``.  Every
+    cell gets its share of parcels (systematic sampling of the cells' fluid volumes in the
+    region, so counts differ from the share by less than one), placed at random in the cell's
+    fluid part: the seeded ε_s is uniform up to one parcel per cell, not Poisson-noisy.
     Raises `ParcelError` for a region without fluid, a fraction above close packing or a
     weight below one.
     """
@@ -142,24 +145,22 @@ def seed_parcels(cells: CutCells, geom, region, solids_fraction: float, diameter
     if (parcels_per_cell is None) == (weight is None):
         raise ParcelError("give exactly one of parcels_per_cell and weight")
     grid = cells.grid
-    centres = grid.cell_center_points().reshape(-1, 3)
-    in_region = _region_mask(region, centres)
-    volume_in_region = _fluid_volume_in(cells, geom, region, rng)
-    if volume_in_region <= 0:
+    volume = _cell_fluid_volumes(cells, geom, region, rng)
+    total = float(volume.sum())
+    if total <= 0:
         raise ParcelError(f"the seeding region {region!r} holds no fluid of the grid")
-    particle_volume = np.pi * diameter ** 3 / 6.0
-    solids_volume = solids_fraction * volume_in_region
-    n_particles = solids_volume / particle_volume
+    n_particles = solids_fraction * total / (np.pi * diameter ** 3 / 6.0)
     if weight is None:
-        n_cells = max(1.0, float((cells.volume_fraction.ravel() * in_region).sum()))
-        n_parcels = max(1, int(round(parcels_per_cell * n_cells)))
-        weight = n_particles / n_parcels
+        n_parcels = max(1, int(round(parcels_per_cell * total / grid.cell_volume)))
     else:
         n_parcels = max(1, int(round(n_particles / weight)))
-        weight = n_particles / n_parcels
+    weight = n_particles / n_parcels
     if weight < 1.0:
         raise ParcelError(f"statistical weight {weight:.4g} below one: fewer real particles than parcels")
-    positions = _sample_fluid(cells, geom, region, n_parcels, rng)
+    edges = np.floor(np.cumsum(volume) / total * n_parcels + rng.random())
+    counts = np.diff(np.concatenate([[np.floor(rng.random())], edges])).astype(np.int64)
+    counts[-1] += n_parcels - counts.sum()
+    positions = _sample_in_cells(cells, geom, region, counts, rng)
     vel = np.broadcast_to(np.asarray(velocity, dtype=float), (n_parcels, 3)).copy()
     return Parcels(positions, vel, diameter, density, weight)
 
@@ -171,49 +172,49 @@ def _region_mask(region, points):
     return np.all((points >= lo) & (points <= hi), axis=1)
 
 
-def _fluid_volume_in(cells, geom, region, rng, samples_per_cell=64):
-    """Fluid volume of the region: exact κV for cells wholly inside a box region, sampled otherwise."""
+def _cell_fluid_volumes(cells, geom, region, rng, samples_per_cell=64):
+    """Fluid volume of the region in each cell: exact κV where a box region covers the whole cell,
+    sampled (``samples_per_cell`` points) where the region or the wall cuts it."""
     grid = cells.grid
     h = np.asarray(grid.spacing)
     centres = grid.cell_center_points().reshape(-1, 3)
     kappa = cells.volume_fraction.ravel()
+    volume = np.zeros(grid.n_cells)
     if not callable(region):
         lo, hi = (np.asarray(v, dtype=float) for v in region)
         overlap = np.prod(np.clip(np.minimum(centres + h / 2, hi) - np.maximum(centres - h / 2, lo), 0, None), axis=1)
         whole = overlap >= np.prod(h) * (1 - 1e-12)
-        volume = float((kappa[whole] * np.prod(h)).sum())
-        partial = np.flatnonzero((overlap > 0) & ~whole & (kappa > 0))
+        volume[whole] = kappa[whole] * np.prod(h)
+        regular = kappa == 1.0
+        part_box = (overlap > 0) & ~whole & regular
+        volume[part_box] = overlap[part_box]
+        partial = np.flatnonzero((overlap > 0) & ~whole & ~regular & (kappa > 0))
     else:
-        volume = 0.0
         partial = np.flatnonzero(kappa > 0)
     if len(partial):
         pts = centres[partial, None, :] + (rng.random((len(partial), samples_per_cell, 3)) - 0.5) * h
         flat = pts.reshape(-1, 3)
         ok = _region_mask(region, flat) & points_in_fluid(cells, geom, flat)
-        volume += float(ok.reshape(len(partial), samples_per_cell).mean(axis=1).sum() * np.prod(h))
+        volume[partial] = ok.reshape(len(partial), samples_per_cell).mean(axis=1) * np.prod(h)
     return volume
 
 
-def _sample_fluid(cells, geom, region, n, rng):
-    """n uniform random points in the fluid part of the region (rejection sampling)."""
+def _sample_in_cells(cells, geom, region, counts, rng):
+    """``counts[c]`` uniform random points in the fluid part of cell c inside the region."""
     grid = cells.grid
-    lo, hi = np.asarray(grid.lo), np.asarray(grid.hi)
-    if not callable(region):
-        lo = np.maximum(lo, np.asarray(region[0], dtype=float))
-        hi = np.minimum(hi, np.asarray(region[1], dtype=float))
-    out = []
-    have = 0
+    h = np.asarray(grid.spacing)
+    lower = grid.cell_center_points().reshape(-1, 3) - 0.5 * h
+    owner = np.repeat(np.arange(grid.n_cells), counts)
+    points = np.empty((len(owner), 3))
+    todo = np.arange(len(owner))
     for _ in range(1000):
-        batch = lo + rng.random((max(2 * (n - have), 1024), 3)) * (hi - lo)
-        ok = _region_mask(region, batch) & points_in_fluid(cells, geom, batch)
-        out.append(batch[ok])
-        have += int(ok.sum())
-        if have >= n:
-            break
-    pts = np.concatenate(out)[:n] if out else np.zeros((0, 3))
-    if len(pts) < n:
-        raise ParcelError(f"could place only {len(pts)} of {n} parcels in the fluid of the region")
-    return pts
+        if not len(todo):
+            return points
+        cand = lower[owner[todo]] + rng.random((len(todo), 3)) * h
+        ok = _region_mask(region, cand) & points_in_fluid(cells, geom, cand)
+        points[todo[ok]] = cand[ok]
+        todo = todo[~ok]
+    raise ParcelError(f"could not place {len(todo)} parcels in the fluid of the region")
 
 
 @dataclass(frozen=True)
