@@ -584,19 +584,44 @@ def test_uniform_pressure_gradient_next_to_curved_walls():
     np.testing.assert_allclose(ratio, 1.0, rtol=0, atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: ParticlePhase.advance sets ∂p/∂x_d = 0 on every box face (_pack_faces), yet the interpolation "
-    "counts the open box faces as nodes: within one cell of a box wall a parcel feels only (distance/h) of a "
-    "uniform pressure gradient normal to it (5 % at h/20 from the floor)"))
 def test_uniform_pressure_gradient_next_to_box_walls():
     """The same uniform push in a plain box (empty geometry, box walls): parcels at 1/20 and 1/4 cell from the
-    floor and the top, and in the middle, get Δv = −Δt b / ρ_p to 1e-12."""
+    floor and the top, and in the middle, get Δv = −Δt b / ρ_p to 1e-12 (a box face takes the pressure gradient
+    of its neighbour face; before that fix they felt only distance/h of it)."""
     grid = cp.Grid((0, 0, 0), (0.04, 0.04, 0.08), (4, 4, 8))
     geom = cp.empty_geometry()
     cells = cp.cut_cells(grid, geom)
     z = np.array([0.0005, 0.0025, 0.04, 0.0775, 0.0795])
     x = np.c_[np.full(5, 0.02), np.full(5, 0.02), z]
     np.testing.assert_allclose(uniform_pressure_push(cells, geom, x), 1.0, rtol=0, atol=1e-12)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "bug: on a periodic axis the wrap faces' pressure gradient is borrowed from the next interior face "
+    "(_pack_faces) instead of the periodic difference (p[0] − p[n−1])/h the gas solver uses: parcels within "
+    "one cell of the wrap plane feel 0.72–0.76 of the gradient of p = A sin(2πz/L) on 8 cells"))
+def test_periodic_pressure_gradient_across_the_wrap():
+    """Periodic z, p = A sin(2πz/L) on 8 cells, no drag, no gravity: one step from rest, Δv_z of parcels near the
+    wrap plane and mid-box is compared (1e-12) with −Δt/ρ_p times the linear interpolation of the periodic face
+    differences (p_k − p_{k−1})/h, the wrap face taking (p_0 − p_{n−1})/h."""
+    grid = cp.Grid((0, 0, 0), (0.04, 0.04, 0.08), (4, 4, 8))
+    geom = cp.empty_geometry()
+    cells = cp.cut_cells(grid, geom)
+    phase = ParticlePhase(cells, geom, ParticleSettings(drag_law="none", stress=NO_STRESS), periodic=("z",))
+    h, length, dt, rho_p = 0.01, 0.08, 1e-3, 1000.0
+    zc = grid.cell_center_points()[..., 2]
+    p = 100.0 * np.sin(2 * np.pi * zc / length)
+    pz = p[0, 0, :]
+    wrap = (pz[0] - pz[-1]) / h
+    face_grad = np.r_[wrap, np.diff(pz) / h, wrap]  # z-faces 0 … n
+    z = np.array([0.0005, 0.0025, 0.04, 0.0775, 0.0795])
+    parcels = Parcels(np.c_[np.full(5, 0.02), np.full(5, 0.02), z], np.zeros((5, 3)), 1e-4, rho_p, 1.0)
+    u, _, eps_s, v_s = zero_gas(cells)
+    phase.advance(parcels, dt, u, p, eps_s, v_s, RHO_G, MU_AIR, (0.0, 0.0, 0.0))
+    k = np.floor(z / h).astype(int)
+    f = z / h - k
+    expected = -dt / rho_p * ((1 - f) * face_grad[k] + f * face_grad[k + 1])
+    np.testing.assert_allclose(parcels.velocity[:, 2], expected, rtol=1e-12, atol=0)
 
 
 # ---------------------------------------------------------------------------------------------
