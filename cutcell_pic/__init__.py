@@ -14,6 +14,8 @@ from .drag import DRAG_LAWS, terminal_velocity
 from .stress import STRESS_MODELS, StressModel
 from .particles import ParcelError, ParcelInlet, Parcels, ParticlePhase, ParticleSettings, points_in_fluid, seed_parcels
 from .coupling import MPPIC, CouplingError
+from .scene import Scene, Solids
+from .simulation import Simulation, SimulationError
 
 __version__ = "0.1.0"
 
@@ -25,5 +27,5 @@ __all__ = [
     "GasProperties", "GasSolver", "GasState", "SolverError",
     "DRAG_LAWS", "terminal_velocity", "STRESS_MODELS", "StressModel",
     "ParcelError", "ParcelInlet", "Parcels", "ParticlePhase", "ParticleSettings", "points_in_fluid", "seed_parcels",
-    "MPPIC", "CouplingError",
+    "MPPIC", "CouplingError", "Scene", "Solids", "Simulation", "SimulationError",
 ]

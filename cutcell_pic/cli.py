@@ -3,6 +3,10 @@
     cutcell-pic show GEOMETRY --shape NX NY NZ --out FILE.png [--scale S] [--fluid inside|outside]
                      [--mesh-size H] [--lo X Y Z --hi X Y Z] [--pad FRAC] [--slice-axis x|y|z]
 
+    cutcell-pic run examples/NAME.py [--t-end T] [--out DIR] [--restart CHECKPOINT] [--set NAME=VALUE ...]
+
+``run`` loads a scene script (it defines ``scene``, or ``build(**options)`` taking the ``--set``
+values) and runs it (see `cutcell_pic.simulation`); ``python examples/NAME.py`` does the same.
 ``show`` loads the geometry, cuts it on the grid, prints the cut-cell report and writes a
 picture (see `cutcell_pic.visual.render_cut_cells`).  Errors in the input (a missing or open
 surface, a grid that misses it, ...) print ``error: <message>`` and exit with status 2.
@@ -54,7 +58,68 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--slice-axis", choices=tuple("xyz"), default=None,
                       help="normal of the slice picture (default: the axis of the box's smallest extent)")
     show.set_defaults(func=_cmd_show)
+
+    run = sub.add_parser("run", help="run a scene script", description="Run the scene defined in SCRIPT and write "
+                         "monitors.csv, summary.json, a VTK series, PNG pictures and checkpoints into --out.")
+    run.add_argument("script", metavar="SCRIPT", help="a scene script, e.g. examples/kuipers_jet.py")
+    run.add_argument("--t-end", type=float, default=None, metavar="T", help="simulated time to reach [s]")
+    run.add_argument("--out", default=None, metavar="DIR", help="output folder (default out/<scene name>)")
+    run.add_argument("--restart", default=None, metavar="CHECKPOINT", help="continue from a checkpoint.npz")
+    run.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                     help="option passed to the script's build() (numbers are converted), e.g. --set refine=2")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.set_defaults(func=_cmd_run)
     return parser
+
+
+def load_scene(script: str, options: dict):
+    """The scene a script defines: ``build(**options)`` if it has one, else its ``scene``."""
+    import importlib.util
+    import os
+
+    if not os.path.isfile(script):
+        raise CutCellPicError(f"scene script not found: {script}")
+    spec = importlib.util.spec_from_file_location("cutcell_pic_scene", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    if hasattr(module, "build"):
+        return module.build(**options)
+    if options:
+        raise CutCellPicError(f"{script} has no build() function to take the options {sorted(options)}")
+    if not hasattr(module, "scene"):
+        raise CutCellPicError(f"{script} defines neither build() nor scene")
+    return module.scene
+
+
+def _parse_options(pairs):
+    options = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise CutCellPicError(f"--set needs NAME=VALUE, not {pair!r}")
+        name, value = pair.split("=", 1)
+        for convert in (int, float):
+            try:
+                value = convert(value)
+                break
+            except ValueError:
+                continue
+        options[name] = value
+    return options
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .simulation import Simulation
+
+    scene = load_scene(args.script, _parse_options(args.set))
+    sim = Simulation(scene, args.out, progress=False if args.no_progress else None)
+    summary = sim.run(t_end=args.t_end, restart=args.restart)
+    print(f"{scene.name}: reached t = {summary['time']:.4g} s in {summary['steps']} steps, wall {summary['wall_time']:.1f} s")
+    if summary.get("bed_weight_per_area"):
+        print(f"time-averaged pressure drop {summary['time_averaged_pressure_drop']:.1f} Pa, "
+              f"bed weight per area {summary['bed_weight_per_area']:.1f} Pa "
+              f"(ratio {summary['pressure_drop_over_bed_weight']:.3f})")
+    print(f"outputs in {sim.out_dir}")
+    return 0
 
 
 def grid_box(bounds: np.ndarray, pad: float) -> tuple[np.ndarray, np.ndarray]:

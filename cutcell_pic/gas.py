@@ -579,6 +579,10 @@ class GasSolver:
                 return x
         return self._factor(name, matrix).solve(rhs)
 
+    def reset_factorizations(self) -> None:
+        """Forget the cached LU factors (results then do not depend on the history of the run)."""
+        self._factors = {}
+
     def _factor(self, name, matrix):
         """Sparse LU of ``matrix``, reused while the matrix is unchanged (constant ε_g, β and Δt)."""
         key = (matrix.indptr.tobytes(), matrix.indices.tobytes(), matrix.data.tobytes())

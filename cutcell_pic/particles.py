@@ -28,6 +28,9 @@ from .stress import StressModel, correct_velocity
 from .walls import BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, collide, count_crossings
 
 
+MIN_SEED_FRACTION = 0.05  # cells with less fluid get no parcel at seeding
+
+
 class ParcelError(CutCellPicError, ValueError):
     """Parcels that cannot be placed or moved as asked (no fluid there, weight below one, ...)."""
 
@@ -100,7 +103,7 @@ def points_in_fluid(cells: CutCells, geom, points: np.ndarray) -> np.ndarray:
     if len(cut):
         targets = _nearby_regular_centres(cells, ijk[cut])
         has = np.isfinite(targets[:, 0])
-        crossings = count_crossings(points[cut[has]], targets[has], geom.triangles, cells.facet_ptr,
+        crossings = count_crossings(points[cut[has]], targets[has], geom.triangles, geom.normals, cells.facet_ptr,
                                     cells.facet_index, lo, h, np.asarray(grid.shape))
         result[cut[has]] = crossings == 0
     return result
@@ -127,11 +130,12 @@ def _nearby_regular_centres(cells: CutCells, ijk: np.ndarray) -> np.ndarray:
 
 def seed_parcels(cells: CutCells, geom, region, solids_fraction: float, diameter: float, density: float,
                  parcels_per_cell: float | None = None, weight: float | None = None, eps_cp: float = 0.64,
-                 velocity=(0.0, 0.0, 0.0), rng=None) -> Parcels:
+                 velocity=(0.0, 0.0, 0.0), rng=None, n_parcels: int | None = None) -> Parcels:
     """Fill the fluid part of ``region`` (a (lo, hi) box or a callable mask of points) to
     ``solids_fraction`` with parcels at seeded random positions, none outside the fluid.
 
-    Give either ``parcels_per_cell`` (the weight follows) or the statistical ``weight``.  Every
+    Give one of ``parcels_per_cell``, ``n_parcels`` (the weight follows) or the statistical
+    ``weight``.  Every
     cell gets its share of parcels (systematic sampling of the cells' fluid volumes in the
     region, so counts differ from the share by less than one), placed at random in the cell's
     fluid part: the seeded ε_s is uniform up to one parcel per cell, not Poisson-noisy.
@@ -142,22 +146,27 @@ def seed_parcels(cells: CutCells, geom, region, solids_fraction: float, diameter
     if not 0 < solids_fraction <= eps_cp:
         raise ParcelError(f"solids fraction {solids_fraction} must lie in (0, ε_cp = {eps_cp}]: above close packing "
                           f"the frictional model cannot hold the bed")
-    if (parcels_per_cell is None) == (weight is None):
-        raise ParcelError("give exactly one of parcels_per_cell and weight")
+    if sum(v is not None for v in (parcels_per_cell, weight, n_parcels)) != 1:
+        raise ParcelError("give exactly one of parcels_per_cell, n_parcels and weight")
     grid = cells.grid
     volume = _cell_fluid_volumes(cells, geom, region, rng)
     total = float(volume.sum())
     if total <= 0:
         raise ParcelError(f"the seeding region {region!r} holds no fluid of the grid")
     n_particles = solids_fraction * total / (np.pi * diameter ** 3 / 6.0)
-    if weight is None:
+    if parcels_per_cell is not None:
         n_parcels = max(1, int(round(parcels_per_cell * total / grid.cell_volume)))
-    else:
+    elif weight is not None:
         n_parcels = max(1, int(round(n_particles / weight)))
     weight = n_particles / n_parcels
     if weight < 1.0:
         raise ParcelError(f"statistical weight {weight:.4g} below one: fewer real particles than parcels")
-    edges = np.floor(np.cumsum(volume) / total * n_parcels + rng.random())
+    # cells with little fluid get no parcel of their own (rejection sampling there is hopeless and
+    # the deposition merges them anyway): their share goes to the other cells
+    volume = np.where(cells.volume_fraction.ravel() >= MIN_SEED_FRACTION, volume, 0.0)
+    if volume.sum() <= 0:
+        raise ParcelError(f"the seeding region {region!r} holds no cell with fluid fraction ≥ {MIN_SEED_FRACTION}")
+    edges = np.floor(np.cumsum(volume) / volume.sum() * n_parcels + rng.random())
     counts = np.diff(np.concatenate([[np.floor(rng.random())], edges])).astype(np.int64)
     counts[-1] += n_parcels - counts.sum()
     positions = _sample_in_cells(cells, geom, region, counts, rng)
@@ -378,10 +387,10 @@ class ParticlePhase:
                                          self.aperture[0], self.aperture[1], self.aperture[2], self.reach,
                                          self.interior)
         eps_s, v_s = _group_average(vol.ravel(), mom.reshape(-1, 3), self.target, self.group_fluid)
-        eps_s = _spread_overfull(eps_s.reshape(self.kappa.shape), self.cells)
+        eps_s, v_s = _spread_overfull(eps_s.reshape(self.kappa.shape), v_s.reshape(self.kappa.shape + (3,)), self.cells)
         beta = [bsum[d] * self.inv_face_volume[d] for d in range(3)]
         beta_vs = [bvsum[d] * self.inv_face_volume[d] for d in range(3)]
-        return eps_s, v_s.reshape(self.kappa.shape + (3,)), beta, beta_vs
+        return eps_s, v_s, beta, beta_vs
 
     def advance(self, parcels: Parcels, dt: float, u_gas, p_gas, eps_s, v_s, rho_g: float, mu_g: float,
                 gravity) -> int:
@@ -389,7 +398,8 @@ class ParticlePhase:
         stress = self.settings.stress
         start = parcels.position.copy()
         field = stress.cell_field(eps_s)
-        packs = [_pack_faces(u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d])) for d in range(3)]
+        packs = [_pack_faces(u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d]),
+                             self.box_kind[d, 0] == BOX_PERIODIC) for d in range(3)]
         pack_c = np.ascontiguousarray(np.column_stack([eps_s.ravel(), v_s.reshape(-1, 3)]))
         _advance(parcels.position, parcels.velocity, parcels.diameter, parcels.density, parcels.drag, parcels.status,
                  float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.aperture[0], self.aperture[1],
@@ -427,11 +437,14 @@ def _group_average(vol, mom, target, group_fluid):
 
 
 @njit(cache=True, error_model="numpy")
-def _pack_faces(u_d, p, stress_field, aperture, d, h):
+def _pack_faces(u_d, p, stress_field, aperture, d, h, periodic):
     """(faces, 3) columns: u_d, ∂p/∂x_d and ∂(stress field)/∂x_d on the d-faces.
 
-    Gradients are (f_R − f_L)/h on open interior faces and zero on closed and box faces
-    (zero gradient through walls).
+    Gradients are (f_R − f_L)/h on open interior faces.  On the box faces the pressure gradient
+    is the one of the next interior face (a parcel at a wall still feels the hydrostatic
+    gradient), the stress gradient is zero (no packing gradient through walls); on a periodic
+    axis both are the wrapped differences (f_0 − f_{n−1})/h.  Closed faces carry none
+    (interpolation skips them).
     """
     sx, sy, sz = aperture.shape
     out = np.zeros((sx * sy * sz, 3))
@@ -442,21 +455,34 @@ def _pack_faces(u_d, p, stress_field, aperture, d, h):
             for k in range(sz):
                 out[m, 0] = u_d[i, j, k]
                 q = i if d == 0 else (j if d == 1 else k)
-                if 0 < q < n_d and aperture[i, j, k] > 0.0:
-                    li, lj, lk = (i - 1, j, k) if d == 0 else ((i, j - 1, k) if d == 1 else (i, j, k - 1))
-                    out[m, 1] = (p[i, j, k] - p[li, lj, lk]) / h
-                    out[m, 2] = (stress_field[i, j, k] - stress_field[li, lj, lk]) / h
+                if periodic and (q == 0 or q == n_d) and aperture[i, j, k] > 0.0:
+                    hi_i, hi_j, hi_k = (0, j, k) if d == 0 else ((i, 0, k) if d == 1 else (i, j, 0))
+                    lo_i, lo_j, lo_k = (n_d - 1, j, k) if d == 0 else ((i, n_d - 1, k) if d == 1 else (i, j, n_d - 1))
+                    out[m, 1] = (p[hi_i, hi_j, hi_k] - p[lo_i, lo_j, lo_k]) / h
+                    out[m, 2] = (stress_field[hi_i, hi_j, hi_k] - stress_field[lo_i, lo_j, lo_k]) / h
+                    m += 1
+                    continue
+                # the cells on either side; a box face borrows the gradient of its neighbour face
+                qi = min(max(q, 1), n_d - 1) if n_d > 1 else -1
+                if qi > 0 and aperture[i, j, k] > 0.0:
+                    ri, rj, rk = (qi, j, k) if d == 0 else ((i, qi, k) if d == 1 else (i, j, qi))
+                    li, lj, lk = (qi - 1, j, k) if d == 0 else ((i, qi - 1, k) if d == 1 else (i, j, qi - 1))
+                    out[m, 1] = (p[ri, rj, rk] - p[li, lj, lk]) / h
+                    if 0 < q < n_d:
+                        out[m, 2] = (stress_field[ri, rj, rk] - stress_field[li, lj, lk]) / h
                 m += 1
     return out
 
 
-def _spread_overfull(eps_s, cells, limit=1.0):
-    """Move the solids volume above ``limit`` out of overfull cut cells into their open neighbours
-    (in proportion to the open face areas, up to the room the neighbours have); conservative."""
+def _spread_overfull(eps_s, v_s, cells, limit=1.0):
+    """Move the solids volume above ``limit`` out of overfull cut cells, with its momentum, into
+    their open neighbours (in proportion to the open face areas, up to the room the neighbours
+    have); conservative in volume and momentum.  Returns (ε_s, v_s)."""
     cut = (cells.volume_fraction > 0) & (cells.volume_fraction < 1)
     if not np.any(cut & (eps_s > limit)):
-        return eps_s
+        return eps_s, v_s
     vol = eps_s * cells.fluid_volume
+    mom = vol[..., None] * v_s
     room_cap = limit * cells.fluid_volume
     grid = cells.grid
     for i, j, k in np.argwhere(cut & (eps_s > limit)):
@@ -478,12 +504,17 @@ def _spread_overfull(eps_s, cells, limit=1.0):
         if not nbrs:
             continue
         share = np.asarray(share) / np.sum(share)
+        velocity = v_s[i, j, k].copy()
         for nb, s_ in zip(nbrs, share):
             moved = min(excess * s_, room_cap[nb] - vol[nb])
             vol[nb] += moved
             vol[i, j, k] -= moved
+            mom[nb] += moved * velocity
+            mom[i, j, k] -= moved * velocity
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(cells.fluid_volume > 0, vol / np.where(cells.fluid_volume > 0, cells.fluid_volume, 1.0), 0.0)
+        eps_new = np.where(cells.fluid_volume > 0, vol / np.where(cells.fluid_volume > 0, cells.fluid_volume, 1.0), 0.0)
+        v_new = np.where(vol[..., None] > 0, mom / np.where(vol > 0, vol, 1.0)[..., None], 0.0)
+    return eps_new, v_new
 
 
 @njit(cache=True, error_model="numpy")

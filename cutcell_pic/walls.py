@@ -164,9 +164,10 @@ def collide(position, velocity, start, status, triangles, normals, outlet_facet,
 
 
 @njit(cache=True, error_model="numpy")
-def count_crossings(points, targets, triangles, facet_ptr, facet_index, lo, h, shape):
+def count_crossings(points, targets, triangles, normals, facet_ptr, facet_index, lo, h, shape):
     """Net signed crossings of each segment points[n] → targets[n] with the facets of the cells
-    in its bounding box; -999 where a crossing falls within round-off of a facet's edge (ambiguous).
+    in its bounding box (+1 entering the wall, −1 leaving it: a segment through a thin wall and
+    out again nets 0); -999 where a crossing falls within round-off of a facet's edge (ambiguous).
     """
     nx, ny, nz = shape[0], shape[1], shape[2]
     out = np.zeros(points.shape[0], dtype=np.int64)
@@ -198,7 +199,9 @@ def count_crossings(points, targets, triangles, facet_ptr, facet_index, lo, h, s
                         if _near_edge(p, q, t, a, b, cc):
                             total = -999
                             break
-                        total += 1
+                        dn = ((q[0] - p[0]) * normals[f, 0] + (q[1] - p[1]) * normals[f, 1]
+                              + (q[2] - p[2]) * normals[f, 2])
+                        total += 1 if dn > 0 else -1
                     if total == -999:
                         break
                 if total == -999:

@@ -380,10 +380,7 @@ def test_deposit_conserves_volume(name, threshold):
 
 
 @pytest.mark.parametrize("name,threshold", [
-    pytest.param(n, t, marks=pytest.mark.xfail(strict=True, reason=(
-        "bug: with small_cell_threshold=0, tiny cut cells get ε_s > 1 and _spread_overfull moves their excess "
-        "volume to the neighbours without its momentum (v_s unchanged): Σ ε_s κV v_s misses 2e-4 … 4e-4 of "
-        "Σ V_p |v_p|")) if t == 0.0 else ()) for n, t in CASES])
+    (n, t) for n, t in CASES])
 def test_deposit_conserves_momentum(name, threshold):
     """Same parcels, random velocities (σ = 1 m/s): Σ_cells ε_s κV v_s per component is compared with Σ V_p v_p,
     to 1e-12 of Σ V_p |v_p| (the momentum sum itself nearly cancels)."""
@@ -527,10 +524,6 @@ def weights_across_plate(z0, thickness=0.002, n=600):
     return across
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: count_crossings counts every facet hit (+1), not the net signed crossings its docstring promises, so "
-    "points_in_fluid calls a fluid point outside when its test segment to a nearby regular cell centre passes "
-    "through a thin wall and out again (2 hits); seeding then leaves such places empty"))
 def test_points_in_fluid_next_to_a_thin_plate():
     """Points 0.05–5 mm below and above a 2 mm plate inside the cell layer 10–20 mm are compared with the truth
     (in the fluid: |z − z0| > thickness/2), and points inside the plate must be outside."""
@@ -596,10 +589,6 @@ def test_uniform_pressure_gradient_next_to_box_walls():
     np.testing.assert_allclose(uniform_pressure_push(cells, geom, x), 1.0, rtol=0, atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: on a periodic axis the wrap faces' pressure gradient is borrowed from the next interior face "
-    "(_pack_faces) instead of the periodic difference (p[0] − p[n−1])/h the gas solver uses: parcels within "
-    "one cell of the wrap plane feel 0.72–0.76 of the gradient of p = A sin(2πz/L) on 8 cells"))
 def test_periodic_pressure_gradient_across_the_wrap():
     """Periodic z, p = A sin(2πz/L) on 8 cells, no drag, no gravity: one step from rest, Δv_z of parcels near the
     wrap plane and mid-box is compared (1e-12) with −Δt/ρ_p times the linear interpolation of the periodic face
@@ -657,10 +646,6 @@ def test_weight_below_one_is_refused():
         seed_parcels(cells, geom, (lo, hi), 0.01, 1e-3, 2500.0, weight=0.5, rng=0)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug (seeding by per-cell systematic counts, b265304): a cut cell with a tiny fluid fraction "
-    "(κ ≈ 2e-4 … 4e-3 on this grid) that is dealt a parcel gets only 1000 tries, each succeeding with "
-    "probability ≈ κ, so seed_parcels raises 'could not place 1 parcels in the fluid of the region'"))
 def test_seeding_a_coarse_grid_with_tiny_cut_cells():
     """The whole sphere on an 8³ grid (48 cut cells with κ < 1e-3) at 10 parcels per cell (weight ≈ 2.5): seeding
     succeeds, every parcel in the fluid, and the solids volume is ε_s × the sphere's volume within 1 %."""

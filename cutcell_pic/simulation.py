@@ -1,0 +1,241 @@
+"""Running a scene: the time loop, monitors, VTK/PNG output, checkpoints and restart.
+
+``Simulation(scene, out_dir).run()`` writes into ``out_dir``:
+``monitors.csv`` (one row per step: time, dt, pressure_drop, parcels, max_solids_fraction,
+wall_time, continuity_residual, solids_mass_out), ``summary.json`` (inputs, bed weight per area,
+time-averaged pressure drop over the second half, wall time, throughput, status), a VTK series
+(``series.pvd``), PNG snapshots, ``pressure_drop.png`` and ``checkpoint.npz`` (written
+atomically: a failed run keeps its last good one).  ``run(restart=path)`` continues a checkpoint
+exactly: the same steps, the same random numbers, the same results as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from .errors import CutCellPicError
+from .gas import GasState
+from .particles import Parcels
+
+MONITOR_COLUMNS = ("time", "dt", "pressure_drop", "parcels", "max_solids_fraction", "wall_time",
+                   "continuity_residual", "solids_mass_out")
+PARCEL_FIELDS = ("position", "velocity", "diameter", "density", "weight", "status", "drag")
+
+
+class SimulationError(CutCellPicError, RuntimeError):
+    """A run that stopped: says when, where and why, and where its last good checkpoint is."""
+
+
+class Simulation:
+    """Runs one `Scene` and writes its outputs into ``out_dir``."""
+
+    def __init__(self, scene, out_dir: str | None = None, progress: bool | None = None):
+        self.scene = scene
+        self.out_dir = out_dir or os.path.join("out", scene.name)
+        self.progress = sys.stderr.isatty() if progress is None else progress
+        self.cells, self.gas, self.mppic, self.parcels = scene.build()
+        self.state = self.mppic.initial_state() if self.mppic else self.gas.initial_state()
+        self.tap_low, self.tap_high = scene.pressure_tap_cells(self.cells)
+        self.mass_out = 0.0
+        self.next_output = 0.0
+        self.output_index = 0
+        self.wall_before = 0.0
+
+    # ------------------------------------------------------------------ derived numbers
+    def bed_weight_per_area(self) -> float | None:
+        """(Σ m_p)(1 − ρ_g/ρ_p) |g| / A, with A the open cross-section at the low pressure tap."""
+        if self.parcels is None or not len(self.parcels):
+            return None
+        g = np.asarray(self.scene.gravity, dtype=float)
+        axis = int(np.argmax(np.abs(g)))
+        layer = int(np.flatnonzero(np.any(self.tap_low, axis=tuple(a for a in range(3) if a != axis)))[0])
+        area = float(np.take(self.cells.area_fraction[axis], layer, axis=axis).sum() * self.cells.grid.face_areas[axis])
+        buoyant = self.parcels.mass * (1.0 - self.scene.gas.density / self.parcels.density)
+        return float(buoyant.sum() * np.linalg.norm(g) / area)
+
+    def pressure_drop(self) -> float:
+        p = self.state.p
+        return float(p[self.tap_low].mean() - p[self.tap_high].mean())
+
+    # ---------------------------------------------------------------------- the loop
+    def run(self, t_end: float | None = None, restart: str | None = None) -> dict:
+        os.makedirs(self.out_dir, exist_ok=True)
+        t_end = self.scene.t_end if t_end is None else float(t_end)
+        if restart:
+            self._load_checkpoint(restart)
+        from .output import VTKSeries
+
+        self.series = VTKSeries(os.path.join(self.out_dir, "vtk"), self.cells)
+        monitor_path = os.path.join(self.out_dir, "monitors.csv")
+        mode = "a" if restart and os.path.exists(monitor_path) else "w"
+        status, message = "completed", ""
+        wall0 = time.perf_counter() - self.wall_before
+        steps0 = self.state.n_steps
+        parcel_steps = 0
+        bar = _progress(t_end, self.state.time, self.progress)
+        with open(monitor_path, mode, newline="") as f:
+            writer = csv.writer(f)
+            if mode == "w":
+                writer.writerow(MONITOR_COLUMNS)
+            try:
+                if self.state.time >= self.next_output:
+                    self._write_outputs(final=False)
+                while self.state.time < t_end * (1 - 1e-12):
+                    dt = self._time_step(t_end)
+                    info = self._step(dt)
+                    parcel_steps += len(self.parcels) if self.parcels is not None else 0
+                    wall = time.perf_counter() - wall0
+                    writer.writerow([f"{self.state.time:.9g}", f"{dt:.6g}", f"{self.pressure_drop():.6g}",
+                                     len(self.parcels) if self.parcels is not None else 0,
+                                     f"{info.get('max_solids_fraction', 0.0):.6g}", f"{wall:.4g}",
+                                     f"{info['continuity_residual']:.3g}", f"{self.mass_out:.6g}"])
+                    if bar is not None:
+                        bar.update(dt)
+                        bar.set_postfix_str(f"wall {wall:.0f} s")
+                    if self.state.time >= self.next_output * (1 - 1e-12):
+                        f.flush()
+                        self._write_outputs(final=False)
+            except CutCellPicError as exc:
+                status, message = "failed", str(exc)
+            finally:
+                if bar is not None:
+                    bar.close()
+        self.wall_before = time.perf_counter() - wall0
+        summary = self._summary(status, message, steps0, parcel_steps)
+        if status == "completed":
+            self._write_outputs(final=True)
+        with open(os.path.join(self.out_dir, "summary.json"), "w") as f:
+            json.dump(summary, f, indent=2)
+        if status != "completed":
+            raise SimulationError(f"{self.scene.name} stopped at t = {self.state.time:.6g} s: {message}. "
+                                  f"Last good checkpoint: {os.path.join(self.out_dir, 'checkpoint.npz')}")
+        return summary
+
+    def _time_step(self, t_end):
+        limit = (self.mppic.stable_time_step(self.state, self.scene.cfl, self.scene.dt_max) if self.mppic
+                 else self.gas.stable_time_step(self.state, self.scene.cfl, self.scene.dt_max))
+        return min(limit, max(self.next_output - self.state.time, 1e-12), t_end - self.state.time)
+
+    def _step(self, dt):
+        if self.mppic is None:
+            return self.gas.step(self.state, dt)
+        before = float(self.parcels.mass.sum())
+        info = self.mppic.step(self.state, dt)
+        self.parcels = self.mppic.parcels
+        added = self.parcels.mass[len(self.parcels) - info["parcels_added"]:].sum() if info["parcels_added"] else 0.0
+        self.mass_out += before + added - float(self.parcels.mass.sum())
+        if self.state.n_steps % 20 == 0:
+            self.parcels.sort_by_cell(self.cells.grid)  # keeps gathers and scatters in memory order
+            self.mppic.deposit()  # the fields as a restart sees them: summed in the new order
+        return info
+
+    # ----------------------------------------------------------------------- outputs
+    def _write_outputs(self, final: bool):
+        from .output import plot_pressure_drop, snapshot_png
+
+        eps_s = self.mppic.fields[0] if self.mppic else None
+        if not final:
+            self.series.write(self.state.time, self.state, eps_s, self.parcels)
+            interval = self.scene.output_interval
+            n_out = max(1, int(round(self.scene.t_end / interval)))
+            every = max(1, n_out // max(1, self.scene.snapshots))
+            if self.output_index % every == 0:
+                snapshot_png(os.path.join(self.out_dir, f"snapshot_{self.output_index:04d}.png"), self.cells,
+                             self.state, eps_s, self.parcels, title=f"{self.scene.name}  t = {self.state.time:.3f} s",
+                             gravity=self.scene.gravity)
+            self._write_checkpoint()
+            self.output_index += 1
+            self.next_output = self.output_index * interval
+            return
+        snapshot_png(os.path.join(self.out_dir, "final.png"), self.cells, self.state, eps_s, self.parcels,
+                     title=f"{self.scene.name}  t = {self.state.time:.3f} s", gravity=self.scene.gravity)
+        rows = _read_monitors(os.path.join(self.out_dir, "monitors.csv"))
+        if len(rows["time"]):
+            plot_pressure_drop(os.path.join(self.out_dir, "pressure_drop.png"), rows["time"], rows["pressure_drop"],
+                               self.bed_weight_per_area(), title=self.scene.name)
+
+    def _summary(self, status, message, steps0, parcel_steps):
+        rows = _read_monitors(os.path.join(self.out_dir, "monitors.csv"))
+        t = rows["time"]
+        second_half = t >= 0.5 * t[-1] if len(t) else np.zeros(0, bool)
+        dp_avg = float(np.average(rows["pressure_drop"][second_half], weights=rows["dt"][second_half])) \
+            if second_half.any() else None
+        weight = self.bed_weight_per_area()
+        wall = self.wall_before
+        steps = self.state.n_steps - steps0
+        s = self.scene
+        return {
+            "scene": s.name, "description": s.description, "status": status, "message": message,
+            "grid_shape": list(s.grid.shape), "grid_lo": list(s.grid.lo), "grid_hi": list(s.grid.hi),
+            "gas": {"density": s.gas.density, "viscosity": s.gas.viscosity}, "gravity": list(s.gravity),
+            "solids": None if s.solids is None else {
+                "diameter": s.solids.diameter, "density": s.solids.density, "solids_fraction": s.solids.solids_fraction,
+                "drag_law": s.particles.drag_law, "stress_model": s.particles.stress.name,
+                "eps_cp": s.particles.stress.eps_cp, "e1": s.particles.stress.e1, "e2": s.particles.stress.e2},
+            "time": self.state.time, "steps": self.state.n_steps, "wall_time": wall,
+            "parcels": len(self.parcels) if self.parcels is not None else 0,
+            "bed_weight_per_area": weight, "time_averaged_pressure_drop": dp_avg,
+            "pressure_drop_over_bed_weight": (dp_avg / weight) if (weight and dp_avg is not None) else None,
+            "solids_mass_out": self.mass_out,
+            "parcel_steps_per_second": parcel_steps / wall if wall > 0 else None,
+            "cell_steps_per_second": steps * s.grid.n_cells / wall if wall > 0 else None,
+        }
+
+    # ------------------------------------------------------------------- checkpoints
+    def _write_checkpoint(self):
+        """Everything the next step depends on, to a temporary file renamed over the old one."""
+        st = self.state
+        data = {"time": st.time, "n_steps": st.n_steps, "p": st.p, "eps_g": st.eps_g,
+                "outlet_velocity": st.outlet_velocity, "u0": st.u[0], "u1": st.u[1], "u2": st.u[2],
+                "mass_out": self.mass_out, "next_output": self.next_output + self.scene.output_interval,
+                "output_index": self.output_index + 1}
+        if self.mppic is not None:
+            for name in PARCEL_FIELDS:
+                data["parcel_" + name] = getattr(self.parcels, name)
+            data["rng_state"] = np.array(json.dumps(self.mppic.rng.bit_generator.state))
+            data["inlet_carry"] = self.mppic.particles._inlet_carry
+        path = os.path.join(self.out_dir, "checkpoint.npz")
+        tmp = path + ".tmp.npz"
+        np.savez(tmp, **data)
+        os.replace(tmp, path)
+        self.gas.reset_factorizations()  # a restarted run starts without them: so does this one
+
+    def _load_checkpoint(self, path):
+        if not os.path.isfile(path):
+            raise SimulationError(f"checkpoint not found: {path}")
+        with np.load(path, allow_pickle=False) as data:
+            u = [data["u0"].copy(), data["u1"].copy(), data["u2"].copy()]
+            self.state = GasState(u, data["p"].copy(), data["eps_g"].copy(), float(data["time"]), int(data["n_steps"]),
+                                  data["outlet_velocity"].copy())
+            self.mass_out = float(data["mass_out"])
+            self.next_output = float(data["next_output"])
+            self.output_index = int(data["output_index"])
+            if self.mppic is not None:
+                fields = {name: data["parcel_" + name].copy() for name in PARCEL_FIELDS}
+                self.parcels = Parcels(**fields)
+                self.mppic.parcels = self.parcels
+                self.mppic.rng.bit_generator.state = json.loads(str(data["rng_state"]))
+                self.mppic.particles._inlet_carry = data["inlet_carry"].copy()
+                self.mppic.deposit()
+        self.gas.reset_factorizations()
+
+
+def _read_monitors(path):
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return {key: np.array([float(r[key]) for r in rows]) for key in MONITOR_COLUMNS}
+
+
+def _progress(t_end, t0, enabled):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=t_end, initial=t0, unit="s", unit_scale=False, desc="simulated time",
+                bar_format="{desc}: {n:.3f}/{total:.3f} s |{bar}| wall {elapsed} left {remaining} {postfix}")

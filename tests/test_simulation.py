@@ -1,0 +1,86 @@
+"""Running scenes: outputs people use, restart that continues exactly, and clear errors."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+import cutcell_pic as cp
+from cutcell_pic.cli import main
+from cutcell_pic.output import read_series
+
+
+def small_bed(**kw):
+    """A 4 × 10 cm slab of 1 mm beads over a 0.6 m/s inflow (8 × 20 × 1 cells, 600 parcels)."""
+    walls = [cp.Wall(face, slip=True) for face in ("x-", "x+", "z-", "z+")]
+    args = dict(name="small_bed", grid=cp.Grid((0, 0, 0), (0.04, 0.10, 0.005), (8, 20, 1)),
+                gas=cp.GasProperties(1.2, 1.8e-5), gravity=(0.0, -9.81, 0.0),
+                boundaries=walls + [cp.Inflow("y-", 0.6), cp.PressureOutlet("y+", 0.0)],
+                solids=cp.Solids(((0, 0, 0), (0.04, 0.03, 0.005)), 0.5, 1e-3, 2500.0, parcels=600),
+                t_end=0.02, dt_max=5e-4, output_interval=0.01, snapshots=1)
+    args.update(kw)
+    return cp.Scene(**args)
+
+
+def test_run_writes_monitors_summary_vtk_and_pictures(tmp_path):
+    sim = cp.Simulation(small_bed(), str(tmp_path), progress=False)
+    summary = sim.run()
+    monitors = np.genfromtxt(tmp_path / "monitors.csv", delimiter=",", names=True)
+    for column in ("time", "pressure_drop", "parcels", "max_solids_fraction", "wall_time"):
+        assert column in monitors.dtype.names
+    assert monitors["time"][-1] == pytest.approx(0.02)
+    assert (monitors["parcels"] == 600).all()
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["status"] == "completed" and saved["bed_weight_per_area"] == pytest.approx(summary["bed_weight_per_area"])
+    # the bed weight per area is the buoyant weight of the parcels over the cross-section
+    weight = sim.parcels.mass.sum() * (1 - 1.2 / 2500) * 9.81 / (0.04 * 0.005)
+    assert saved["bed_weight_per_area"] == pytest.approx(weight, rel=1e-12)
+    entries = read_series(tmp_path / "vtk" / "series.pvd")
+    assert [t for t, _ in entries][::2] == pytest.approx([0.0, 0.01, 0.02])
+    import pyvista as pv
+
+    grid = pv.read(entries[-2][1])
+    assert np.allclose(np.asarray(grid.cell_data["pressure"]), sim.state.p.ravel(order="F"))
+    points = pv.read(entries[-1][1])
+    assert points.n_points == 600
+    for name in ("final.png", "pressure_drop.png", "snapshot_0000.png"):
+        from matplotlib.image import imread
+
+        img = imread(tmp_path / name)
+        assert img.std() > 0.05
+
+
+def test_restart_continues_exactly(tmp_path):
+    whole = cp.Simulation(small_bed(), str(tmp_path / "whole"), progress=False)
+    whole.run()
+    first = cp.Simulation(small_bed(), str(tmp_path / "split"), progress=False)
+    first.run(t_end=0.01)
+    second = cp.Simulation(small_bed(), str(tmp_path / "split"), progress=False)
+    second.run(restart=str(tmp_path / "split" / "checkpoint.npz"))
+    assert second.state.time == whole.state.time and second.state.n_steps == whole.state.n_steps
+    np.testing.assert_array_equal(second.parcels.position, whole.parcels.position)
+    np.testing.assert_array_equal(second.state.p, whole.state.p)
+    for a, b in zip(second.state.u, whole.state.u):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_bad_input_is_a_clear_error(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "missing.py"), "--no-progress"]) == 2
+    assert "scene script not found" in capsys.readouterr().err
+    outside = small_bed(solids=cp.Solids(((1.0, 1.0, 1.0), (2.0, 2.0, 2.0)), 0.5, 1e-3, 2500.0, parcels=10))
+    with pytest.raises(cp.ParcelError, match="no fluid"):
+        cp.Simulation(outside, str(tmp_path), progress=False)
+
+
+def test_a_blow_up_stops_with_time_cell_and_field_and_keeps_the_checkpoint(tmp_path):
+    sim = cp.Simulation(small_bed(t_end=0.03), str(tmp_path), progress=False)
+    sim.run(t_end=0.01)
+    sim.state.p[3, 5, 0] = np.nan  # what a diverging run looks like
+    with pytest.raises(cp.SimulationError, match=r"not finite.*index \(3, 5, 0\).*checkpoint"):
+        sim.run(t_end=0.03)
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["status"] == "failed"
+    with np.load(tmp_path / "checkpoint.npz") as data:
+        assert float(data["time"]) == pytest.approx(0.01) and np.isfinite(data["p"]).all()
+    assert os.path.getsize(tmp_path / "checkpoint.npz") > 0
