@@ -124,7 +124,10 @@ def box_face_patches(grid, patches) -> tuple[dict, dict]:
 
     Returns (kind, value): ``kind[(axis, side)]`` is an int array of the face's cell shape
     (WALL_NOSLIP, WALL_SLIP, INFLOW or OUTFLOW), ``value`` the superficial velocity (inflow)
-    or pressure (outflow) there.
+    or pressure (outflow) there.  A face cell belongs to a patch when its centre lies in the
+    region; an Inflow patch narrower than a cell (a jet) also claims the cells it partly covers
+    and blends its velocity with what was there by the covered fraction, so the patch delivers
+    its exact volume flow U × (region area).
     """
     kind, value = {}, {}
     for axis in range(3):
@@ -138,15 +141,20 @@ def box_face_patches(grid, patches) -> tuple[dict, dict]:
         tang = [a for a in range(3) if a != axis]
         ca, cb = np.meshgrid(grid.cell_centers(tang[0]), grid.cell_centers(tang[1]), indexing="ij")
         inside = np.ones(ca.shape, dtype=bool)
+        cover = np.ones(ca.shape)
         if patch.region is not None:
             (alo, blo), (ahi, bhi) = patch.region
             inside = (ca >= alo) & (ca <= ahi) & (cb >= blo) & (cb <= bhi)
+            ha, hb = grid.spacing[tang[0]], grid.spacing[tang[1]]
+            cover = (np.clip(np.minimum(ca + ha / 2, ahi) - np.maximum(ca - ha / 2, alo), 0, None) / ha
+                     * np.clip(np.minimum(cb + hb / 2, bhi) - np.maximum(cb - hb / 2, blo), 0, None) / hb)
+            if isinstance(patch, Inflow):
+                inside = cover > 0
         if not inside.any():
             raise BoundaryError(f"{type(patch).__name__} on {patch.face} with region {patch.region} covers no cell face")
         if isinstance(patch, Wall):
             kind[(axis, side)][inside] = WALL_SLIP if patch.slip else WALL_NOSLIP
         elif isinstance(patch, Inflow):
-            kind[(axis, side)][inside] = INFLOW
             if callable(patch.velocity):
                 pts = np.zeros(ca.shape + (3,))
                 pts[..., axis] = grid.lo[axis] if side == 0 else grid.hi[axis]
@@ -155,7 +163,10 @@ def box_face_patches(grid, patches) -> tuple[dict, dict]:
                 vals = np.asarray(patch.velocity(pts.reshape(-1, 3)), dtype=float).reshape(ca.shape)
             else:
                 vals = np.full(ca.shape, float(patch.velocity))
-            value[(axis, side)][inside] = vals[inside]
+            old = np.where(kind[(axis, side)] == INFLOW, value[(axis, side)], 0.0)
+            blended = cover * vals + (1.0 - cover) * old
+            kind[(axis, side)][inside] = INFLOW
+            value[(axis, side)][inside] = blended[inside]
         elif isinstance(patch, PressureOutlet):
             kind[(axis, side)][inside] = OUTFLOW
             value[(axis, side)][inside] = float(patch.pressure)

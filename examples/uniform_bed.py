@@ -16,7 +16,7 @@ BED_WEIGHT = 1960.0  # Pa
 EPS_BED = 0.58
 
 
-def build(refine=1, parcels=16000, t_end=3.0):
+def build(refine=1, parcels=16000, t_end=3.0, stress="garg"):
     bed_height = BED_WEIGHT * WIDTH * DEPTH / 9.81 / 2500.0 / (EPS_BED * WIDTH * DEPTH)
     walls = [cp.Wall(face, slip=True) for face in ("x-", "x+", "z-", "z+")]
     return cp.Scene(
@@ -29,7 +29,7 @@ def build(refine=1, parcels=16000, t_end=3.0):
         solids=cp.Solids(region=((0, 0, 0), (WIDTH, bed_height, DEPTH)), solids_fraction=EPS_BED,
                          diameter=1e-3, density=2500.0, parcels=parcels),
         particles=cp.ParticleSettings(drag_law="gidaspow", restitution_normal=0.3,
-                                      stress=cp.StressModel("garg", eps_cp=0.6, e1=0.3, e2=0.5, case_1a=True)),
+                                      stress=cp.StressModel(stress, eps_cp=0.6, e1=0.3, e2=0.5, case_1a=True)),
         t_end=t_end, dt_max=1e-3, parcel_cfl=0.2, output_interval=0.05,
     )
 
