@@ -34,6 +34,7 @@ class MPPIC:
         self.parcel_cfl = parcel_cfl
         self.fields = None
         self.rng = np.random.default_rng(seed)
+        self.eps_dt = None  # the step over which the deposited ε_s last changed
 
     def stable_time_step(self, state: GasState, cfl: float = 0.5, dt_max: float = np.inf) -> float:
         """Smallest of the gas limit and the parcel limit |v_p| Δt ≤ parcel_cfl · h."""
@@ -64,7 +65,8 @@ class MPPIC:
             raise CouplingError(f"solids fraction {eps_s.max():.3g} > 1 in cell {where} at t = {state.time:.6g} s: "
                                 f"the solid-stress model did not hold the packing (the run blew up)")
         eps_g = np.clip(1.0 - eps_s, MIN_GAS_FRACTION, 1.0)
-        info = self.gas.step(state, dt, eps_g=eps_g, beta=beta, v_s=v_face)
+        info = self.gas.step(state, dt, eps_g=eps_g, beta=beta, v_s=v_face, eps_dt=self.eps_dt)
+        self.eps_dt = dt
         left = self.particles.advance(self.parcels, dt, state.u, state.p, eps_s, v_s, self.gas.rho, self.gas.mu,
                                       self.gas.gravity)
         if left:

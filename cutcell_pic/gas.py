@@ -379,10 +379,11 @@ class GasSolver:
             limit = min(limit, float(per_face.min()))
         return min(dt_max, cfl * limit)
 
-    def step(self, state: GasState, dt: float, eps_g=None, beta=None, v_s=None) -> dict:
+    def step(self, state: GasState, dt: float, eps_g=None, beta=None, v_s=None, eps_dt: float | None = None) -> dict:
         """Advance the gas by ``dt``.
 
-        ``eps_g`` (cells) is the new gas fraction (default: unchanged); ``beta`` and ``v_s`` are
+        ``eps_g`` (cells) is the new gas fraction (default: unchanged), reached over ``eps_dt``
+        (default ``dt``; the coupling passes the parcels' last step); ``beta`` and ``v_s`` are
         tuples of three face arrays (drag coefficient [kg/m^3/s] and solids velocity), default 0.
         Returns statistics (continuity residual, pressure-solve share).  Raises `SolverError`
         for a time step above the convective limit or a non-finite result.
@@ -419,7 +420,9 @@ class GasSolver:
                 _copy_first_face_to_last(u_star[d], d)
                 _copy_first_face_to_last(coef[d], d)
                 _copy_first_face_to_last(eps_f[d], d)
-        source = (-self.cells.fluid_volume * (eps_new - state.eps_g) / dt).ravel() + self.surface_inflow
+        # ∂ε_g/∂t over the time in which ε_g changed (the parcels' last move), not this step's Δt
+        rate_dt = dt if eps_dt is None else float(eps_dt)
+        source = (-self.cells.fluid_volume * (eps_new - state.eps_g) / rate_dt).ravel() + self.surface_inflow
         outlet = self._predict_surface_outlets(state, eps_new, beta, dt)
         dp, info = self._solve_pressure(u_star, coef, eps_f, out_coef, source.reshape(shape), outlet)
         for d in range(3):

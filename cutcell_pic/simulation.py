@@ -200,6 +200,7 @@ class Simulation:
                 data["parcel_" + name] = getattr(self.parcels, name)
             data["rng_state"] = np.array(json.dumps(self.mppic.rng.bit_generator.state))
             data["inlet_carry"] = self.mppic.particles._inlet_carry
+            data["eps_dt"] = np.nan if self.mppic.eps_dt is None else self.mppic.eps_dt
         path = os.path.join(self.out_dir, "checkpoint.npz")
         tmp = path + ".tmp.npz"
         np.savez(tmp, **data)
@@ -222,6 +223,8 @@ class Simulation:
                 self.mppic.parcels = self.parcels
                 self.mppic.rng.bit_generator.state = json.loads(str(data["rng_state"]))
                 self.mppic.particles._inlet_carry = data["inlet_carry"].copy()
+                eps_dt = float(data["eps_dt"])
+                self.mppic.eps_dt = None if np.isnan(eps_dt) else eps_dt
                 self.mppic.deposit()
         self.gas.reset_factorizations()
 
