@@ -342,22 +342,26 @@ class GasSolver:
                 out.append(np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0))
         return out
 
-    def _apply_boundary_velocity(self, u, eps_f):
-        """Known face velocities on box faces: walls 0, inflow U/ε_g into the domain."""
+    def _box_faces(self):
+        """(axis, side, index of that face layer in a face array) for every non-periodic box face."""
         for d in range(3):
             if self.periodic[d]:
                 continue
             for side in range(2):
                 idx = [slice(None)] * 3
                 idx[d] = 0 if side == 0 else -1
-                idx = tuple(idx)
-                kind = self.box_kind[(d, side)]
-                inflow = (kind == INFLOW) & (self.aperture[d][idx] > 0)
-                sign = 1.0 if side == 0 else -1.0
-                face = u[d][idx]
-                face[~self.outflow[d][idx]] = 0.0
-                face[inflow] = sign * self.box_value[(d, side)][inflow] / eps_f[d][idx][inflow]
-                u[d][idx] = face
+                yield d, side, tuple(idx)
+
+    def _apply_boundary_velocity(self, u, eps_f):
+        """Known face velocities on box faces: walls 0, inflow U/ε_g into the domain."""
+        for d, side, idx in self._box_faces():
+            kind = self.box_kind[(d, side)]
+            inflow = (kind == INFLOW) & (self.aperture[d][idx] > 0)
+            sign = 1.0 if side == 0 else -1.0
+            face = u[d][idx]
+            face[~self.outflow[d][idx]] = 0.0
+            face[inflow] = sign * self.box_value[(d, side)][inflow] / eps_f[d][idx][inflow]
+            u[d][idx] = face
 
     # ------------------------------------------------------------------------------- step
     def stable_time_step(self, state: GasState, cfl: float = 0.5, dt_max: float = np.inf) -> float:
@@ -481,26 +485,20 @@ class GasSolver:
     def _predict_outflow(self, state, u_star, a_face, eps_f, beta, dt):
         """Box outlet faces: inertia, drag and the pressure drop to the outlet; returns their ε/a by face."""
         out_coef = {}
-        for d in range(3):
-            if self.periodic[d]:
-                continue
-            for side in range(2):
-                idx = [slice(None)] * 3
-                idx[d] = 0 if side == 0 else -1
-                idx = tuple(idx)
-                mask = self.outflow[d][idx]
-                p_in = np.take(state.p, 0 if side == 0 else -1, axis=d)
-                p_out = self.box_value[(d, side)]
-                e = eps_f[d][idx]
-                a = self.rho * e / dt + beta[d][idx]
-                grad = (p_in - p_out) / (0.5 * self.spacing[d]) * (1.0 if side == 0 else -1.0)
-                face = u_star[d][idx]
-                face[mask] = ((self.rho * e / dt * state.u[d][idx] - e * grad + e * self.rho * self.gravity[d]) / a)[mask]
-                u_star[d][idx] = face
-                af = a_face[d][idx]
-                af[mask] = a[mask]
-                a_face[d][idx] = af
-                out_coef[(d, side)] = np.where(mask, e / a, 0.0)
+        for d, side, idx in self._box_faces():
+            mask = self.outflow[d][idx]
+            p_in = np.take(state.p, 0 if side == 0 else -1, axis=d)
+            p_out = self.box_value[(d, side)]
+            e = eps_f[d][idx]
+            a = self.rho * e / dt + beta[d][idx]
+            grad = (p_in - p_out) / (0.5 * self.spacing[d]) * (1.0 if side == 0 else -1.0)
+            face = u_star[d][idx]
+            face[mask] = ((self.rho * e / dt * state.u[d][idx] - e * grad + e * self.rho * self.gravity[d]) / a)[mask]
+            u_star[d][idx] = face
+            af = a_face[d][idx]
+            af[mask] = a[mask]
+            a_face[d][idx] = af
+            out_coef[(d, side)] = np.where(mask, e / a, 0.0)
         return out_coef
 
     def _predict_surface_outlets(self, state, eps_new, beta, dt):

@@ -207,3 +207,17 @@ def plain_weights(x, lattice, lo, inv_h, shape, idx, w):
                 w[m] = wa * wb * (fz if c == 1 else 1.0 - fz)
                 m += 1
     return 8
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def node_weights(x, lattice, plain, lo, inv_h, shape, kappa, aperture, reach, cell, idx, w):
+    """`plain_weights` in interior cells, `lattice_weights` elsewhere; a point whose cell lattice has
+    no node that counts falls back to its own cell (weight one)."""
+    if plain:
+        return plain_weights(x, lattice, lo, inv_h, shape, idx, w)
+    m = lattice_weights(x, lattice, lo, inv_h, shape, kappa, aperture, reach, cell, idx, w)
+    if m == 0 and lattice < 0:
+        idx[0] = (cell[0] * shape[1] + cell[1]) * shape[2] + cell[2]
+        w[0] = 1.0
+        m = 1
+    return m

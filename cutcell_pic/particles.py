@@ -23,7 +23,7 @@ from numba import njit
 from .cutcell import REGULAR, CutCells
 from .drag import drag_law_id, drag_per_volume
 from .errors import CutCellPicError
-from .interpolate import gather, interior_cells, lattice_weights, locate, plain_weights, reach_masks
+from .interpolate import interior_cells, locate, node_weights, reach_masks
 from .stress import StressModel, correct_velocity
 from .walls import BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, collide, count_crossings
 
@@ -533,12 +533,7 @@ def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, 
         x = position[n]
         cell = locate(x, lo, inv_h, shape)
         plain = interior[cell[0], cell[1], cell[2]]
-        m = plain_weights(x, -1, lo, inv_h, shape, idx, w) if plain else \
-            lattice_weights(x, -1, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
-        if m == 0:
-            m = 1
-            idx[0] = (cell[0] * ny + cell[1]) * nz + cell[2]
-            w[0] = 1.0
+        m = node_weights(x, -1, plain, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
         vp = volume[n]
         for q in range(m):
             vol[idx[q]] += w[q] * vp
@@ -546,8 +541,7 @@ def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, 
                 mom[idx[q], d] += w[q] * vp * velocity[n, d]
         coef = drag[n] * vp
         for d in range(3):
-            m = plain_weights(x, d, lo, inv_h, shape, idx, w) if plain else \
-                lattice_weights(x, d, lo, inv_h, shape, kappa, apertures[d], reach, cell, idx, w)
+            m = node_weights(x, d, plain, lo, inv_h, shape, kappa, apertures[d], reach, cell, idx, w)
             for q in range(m):
                 bsum[d][idx[q]] += w[q] * coef
                 bvsum[d][idx[q]] += w[q] * coef * velocity[n, d]
@@ -579,21 +573,13 @@ def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h,
         x = position[n]
         cell = locate(x, lo, inv_h, shape)
         plain = interior[cell[0], cell[1], cell[2]]
-        m = plain_weights(x, 0, lo, inv_h, shape, idx, w) if plain else \
-            lattice_weights(x, 0, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
+        m = node_weights(x, 0, plain, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
         _gather_pack(pack_x, idx, w, m, face, 0)
-        m = plain_weights(x, 1, lo, inv_h, shape, idx, w) if plain else \
-            lattice_weights(x, 1, lo, inv_h, shape, kappa, ay, reach, cell, idx, w)
+        m = node_weights(x, 1, plain, lo, inv_h, shape, kappa, ay, reach, cell, idx, w)
         _gather_pack(pack_y, idx, w, m, face, 3)
-        m = plain_weights(x, 2, lo, inv_h, shape, idx, w) if plain else \
-            lattice_weights(x, 2, lo, inv_h, shape, kappa, az, reach, cell, idx, w)
+        m = node_weights(x, 2, plain, lo, inv_h, shape, kappa, az, reach, cell, idx, w)
         _gather_pack(pack_z, idx, w, m, face, 6)
-        m = plain_weights(x, -1, lo, inv_h, shape, idx, w) if plain else \
-            lattice_weights(x, -1, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
-        if m == 0:
-            m = 1
-            idx[0] = (cell[0] * ny + cell[1]) * nz + cell[2]
-            w[0] = 1.0
+        m = node_weights(x, -1, plain, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
         _gather_pack(pack_c, idx, w, m, cellv, 0)
         es = cellv[0]
         for d in range(3):

@@ -48,6 +48,18 @@ def segment_hits_triangle(p, q, a, b, c):
     return t
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _segment_cells(p, q, lo, h, nx, ny, nz):
+    """Index ranges (i0, i1, j0, j1, k0, k1) of the cells the bounding box of segment p→q covers."""
+    i0 = min(max(int(np.floor((min(p[0], q[0]) - lo[0]) / h[0])), 0), nx - 1)
+    i1 = min(max(int(np.floor((max(p[0], q[0]) - lo[0]) / h[0])), 0), nx - 1)
+    j0 = min(max(int(np.floor((min(p[1], q[1]) - lo[1]) / h[1])), 0), ny - 1)
+    j1 = min(max(int(np.floor((max(p[1], q[1]) - lo[1]) / h[1])), 0), ny - 1)
+    k0 = min(max(int(np.floor((min(p[2], q[2]) - lo[2]) / h[2])), 0), nz - 1)
+    k1 = min(max(int(np.floor((max(p[2], q[2]) - lo[2]) / h[2])), 0), nz - 1)
+    return i0, i1, j0, j1, k0, k1
+
+
 @njit(cache=True, error_model="numpy")
 def collide(position, velocity, start, status, triangles, normals, outlet_facet, facet_ptr, facet_index,
             kappa, lo, hi, h, box_kind, e_n, e_t):
@@ -69,12 +81,7 @@ def collide(position, velocity, start, status, triangles, normals, outlet_facet,
         last_facet = -1
         for _bounce in range(MAX_BOUNCES):
             # candidate facets: the cells of the segment's bounding box
-            i0 = min(max(int(np.floor((min(p[0], q[0]) - lo[0]) / h[0])), 0), nx - 1)
-            i1 = min(max(int(np.floor((max(p[0], q[0]) - lo[0]) / h[0])), 0), nx - 1)
-            j0 = min(max(int(np.floor((min(p[1], q[1]) - lo[1]) / h[1])), 0), ny - 1)
-            j1 = min(max(int(np.floor((max(p[1], q[1]) - lo[1]) / h[1])), 0), ny - 1)
-            k0 = min(max(int(np.floor((min(p[2], q[2]) - lo[2]) / h[2])), 0), nz - 1)
-            k1 = min(max(int(np.floor((max(p[2], q[2]) - lo[2]) / h[2])), 0), nz - 1)
+            i0, i1, j0, j1, k0, k1 = _segment_cells(p, q, lo, h, nx, ny, nz)
             t_hit = 2.0
             f_hit = -1
             for i in range(i0, i1 + 1):
@@ -174,12 +181,7 @@ def count_crossings(points, targets, triangles, normals, facet_ptr, facet_index,
     for n in range(points.shape[0]):
         p = points[n]
         q = targets[n]
-        i0 = min(max(int(np.floor((min(p[0], q[0]) - lo[0]) / h[0])), 0), nx - 1)
-        i1 = min(max(int(np.floor((max(p[0], q[0]) - lo[0]) / h[0])), 0), nx - 1)
-        j0 = min(max(int(np.floor((min(p[1], q[1]) - lo[1]) / h[1])), 0), ny - 1)
-        j1 = min(max(int(np.floor((max(p[1], q[1]) - lo[1]) / h[1])), 0), ny - 1)
-        k0 = min(max(int(np.floor((min(p[2], q[2]) - lo[2]) / h[2])), 0), nz - 1)
-        k1 = min(max(int(np.floor((max(p[2], q[2]) - lo[2]) / h[2])), 0), nz - 1)
+        i0, i1, j0, j1, k0, k1 = _segment_cells(p, q, lo, h, nx, ny, nz)
         seen = set()
         total = 0
         for i in range(i0, i1 + 1):
