@@ -65,12 +65,16 @@ def reach_masks(kappa, ax, ay, az):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def _cell_index(s, n):
+    """Cell along one axis of the point s cell widths above the grid's low side (clamped)."""
+    return min(max(int(np.floor(s)), 0), n - 1)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def locate(x, lo, inv_h, shape):
     """Cell index of point x (clamped into the grid)."""
-    i = min(max(int(np.floor((x[0] - lo[0]) * inv_h[0])), 0), shape[0] - 1)
-    j = min(max(int(np.floor((x[1] - lo[1]) * inv_h[1])), 0), shape[1] - 1)
-    k = min(max(int(np.floor((x[2] - lo[2]) * inv_h[2])), 0), shape[2] - 1)
-    return i, j, k
+    return (_cell_index((x[0] - lo[0]) * inv_h[0], shape[0]), _cell_index((x[1] - lo[1]) * inv_h[1], shape[1]),
+            _cell_index((x[2] - lo[2]) * inv_h[2], shape[2]))
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -86,27 +90,68 @@ def _axis_nodes(s, n_nodes):
     return i0, s - i0
 
 
-@njit(cache=True, error_model="numpy")
-def lattice_weights(x, lattice, lo, inv_h, shape, kappa, aperture, reach, cell, idx, w):
-    """Flat node indices ``idx[8]`` and weights ``w[8]`` of lattice ``lattice`` around point x.
+@njit(cache=True, inline="always", error_model="numpy")
+def _node_coordinates(x, lattice, lo, inv_h):
+    """Point x in the node units of a lattice (-1: cell centres, d: the d-faces), per axis."""
+    return ((x[0] - lo[0]) * inv_h[0] - (0.0 if lattice == 0 else 0.5),
+            (x[1] - lo[1]) * inv_h[1] - (0.0 if lattice == 1 else 0.5),
+            (x[2] - lo[2]) * inv_h[2] - (0.0 if lattice == 2 else 0.5))
 
-    lattice = -1: cell centres; 0, 1, 2: the x-, y-, z-faces.  Returns the number of nodes that
-    count (0 when none does: the caller then falls back to the point's own cell).
+
+@njit(cache=True, inline="always", error_model="numpy")
+def grid_coordinates(x0, x1, x2, lo, inv_h, shape):
+    """Point x in cell widths from the grid's low corner, (s0, s1, s2), and its cell (clamped)."""
+    s0, s1, s2 = (x0 - lo[0]) * inv_h[0], (x1 - lo[1]) * inv_h[1], (x2 - lo[2]) * inv_h[2]
+    return s0, s1, s2, _cell_index(s0, shape[0]), _cell_index(s1, shape[1]), _cell_index(s2, shape[2])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _plain_axis(s, face_axis):
+    """Lower node and upper-node weight along one axis, unclamped: s on a face lattice of this
+    axis, s − ½ on a cell-centre one."""
+    t = s if face_axis else s - 0.5
+    i0 = int(np.floor(t))
+    return i0, t - i0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def plain_corner(s0, s1, s2, lattice, shape):
+    """Lower corner (i0, j0, k0), fractions (fx, fy, fz) and node counts (sy, sz) of the eight
+    trilinear nodes of a lattice around the point s (-1: cell centres, d: the d-faces), with no
+    wall or box checks (interior cells)."""
+    i0, fx = _plain_axis(s0, lattice == 0)
+    j0, fy = _plain_axis(s1, lattice == 1)
+    k0, fz = _plain_axis(s2, lattice == 2)
+    return i0, j0, k0, fx, fy, fz, shape[1] + (1 if lattice == 1 else 0), shape[2] + (1 if lattice == 2 else 0)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def trilinear_node(q, i0, j0, k0, fx, fy, fz, sy, sz):
+    """Flat index and weight of node q (0 … 7, bits a b c = upper in x, y, z) above the corner."""
+    a, b, c = q >> 2, (q >> 1) & 1, q & 1
+    wa = fx if a == 1 else 1.0 - fx
+    wb = fy if b == 1 else 1.0 - fy
+    wc = fz if c == 1 else 1.0 - fz
+    return ((i0 + a) * sy + j0 + b) * sz + k0 + c, wa * wb * wc
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _wall_weights(s0, s1, s2, lattice, shape, holder, mask, ci, cj, ck, idx, w, base):
+    """The nodes of a lattice around the point at node coordinates (s0, s1, s2) that count, into
+    idx/w[base:]; returns their number.
+
+    A node counts when it holds fluid (``holder`` > 0: κ for the cell centres, the open area for
+    the faces) and is reached from the point's cell (ci, cj, ck), whose reach bit mask is
+    ``mask``.  The trilinear weights of the nodes that count are renormalized to sum to one.
     """
-    ci, cj, ck = cell
-    mask = reach[ci, cj, ck]
-    nx, ny, nz = shape[0], shape[1], shape[2]
-    sx = nx + (1 if lattice == 0 else 0)
-    sy = ny + (1 if lattice == 1 else 0)
-    sz = nz + (1 if lattice == 2 else 0)
-    s0 = (x[0] - lo[0]) * inv_h[0] - (0.0 if lattice == 0 else 0.5)
-    s1 = (x[1] - lo[1]) * inv_h[1] - (0.0 if lattice == 1 else 0.5)
-    s2 = (x[2] - lo[2]) * inv_h[2] - (0.0 if lattice == 2 else 0.5)
+    sx = shape[0] + (1 if lattice == 0 else 0)
+    sy = shape[1] + (1 if lattice == 1 else 0)
+    sz = shape[2] + (1 if lattice == 2 else 0)
     i0, fx = _axis_nodes(s0, sx)
     j0, fy = _axis_nodes(s1, sy)
     k0, fz = _axis_nodes(s2, sz)
     total = 0.0
-    m = 0
+    m = base
     for a in range(2):
         ii = i0 + a
         wa = fx if a == 1 else 1.0 - fx
@@ -120,21 +165,34 @@ def lattice_weights(x, lattice, lo, inv_h, shape, kappa, aperture, reach, cell, 
             for c in range(2):
                 kk = k0 + c
                 wc = fz if c == 1 else 1.0 - fz
-                if kk >= sz or wc == 0.0:
+                if kk >= sz or wc == 0.0 or not holder[ii, jj, kk] > 0.0:
                     continue
                 if lattice < 0:
-                    ok = kappa[ii, jj, kk] > 0.0 and _reached(mask, ii - ci, jj - cj, kk - ck)
+                    ok = _reached(mask, ii - ci, jj - cj, kk - ck)
                 else:
-                    ok = aperture[ii, jj, kk] > 0.0 and _face_reached(mask, lattice, ii - ci, jj - cj, kk - ck)
+                    ok = _face_reached(mask, lattice, ii - ci, jj - cj, kk - ck)
                 if not ok:
                     continue
                 idx[m] = (ii * sy + jj) * sz + kk
                 w[m] = wa * wb * wc
                 total += w[m]
                 m += 1
-    for q in range(m):
+    for q in range(base, m):
         w[q] /= total
-    return m
+    return m - base
+
+
+@njit(cache=True, error_model="numpy")
+def lattice_weights(x, lattice, lo, inv_h, shape, kappa, aperture, reach, cell, idx, w):
+    """Flat node indices ``idx[8]`` and weights ``w[8]`` of lattice ``lattice`` around point x.
+
+    lattice = -1: cell centres (``kappa`` holds the fluid); 0, 1, 2: the x-, y-, z-faces
+    (``aperture``).  Returns the number of nodes that count (0 when none does).
+    """
+    s0, s1, s2 = _node_coordinates(x, lattice, lo, inv_h)
+    ci, cj, ck = cell
+    holder = kappa if lattice < 0 else aperture
+    return _wall_weights(s0, s1, s2, lattice, shape, holder, reach[ci, cj, ck], ci, cj, ck, idx, w, 0)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -158,16 +216,32 @@ def _face_reached(mask, d, di, dj, dk):
 
 @njit(cache=True, inline="always", error_model="numpy")
 def gather(field_flat, idx, w, m):
+    """Σ_q w_q field[idx_q] over the first m nodes."""
     total = 0.0
     for q in range(m):
         total += w[q] * field_flat[idx[q]]
     return total
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def gather_rows(pack, idx, w, base, m):
+    """Σ_q w_q pack[idx_q, 0:4] over the m listed nodes from slot ``base`` of a (nodes, 4) pack
+    (the four values of a node share a cache line; sums kept in registers)."""
+    g0 = g1 = g2 = g3 = 0.0
+    for q in range(base, base + m):
+        row = idx[q]
+        wq = w[q]
+        g0 += wq * pack[row, 0]
+        g1 += wq * pack[row, 1]
+        g2 += wq * pack[row, 2]
+        g3 += wq * pack[row, 3]
+    return g0, g1, g2, g3
+
+
 @njit(cache=True, error_model="numpy")
 def interior_cells(kappa, ax, ay, az):
     """Cells whose whole 3×3×3 block is regular fluid with every face open: there all eight
-    nodes of every lattice count, and `plain_weights` gives the same weights faster."""
+    nodes of every lattice count, and the plain trilinear weights are the weights."""
     nx, ny, nz = kappa.shape
     ok = np.zeros((nx, ny, nz), dtype=np.bool_)
     for i in range(1, nx - 1):
@@ -185,39 +259,43 @@ def interior_cells(kappa, ax, ay, az):
     return ok
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def plain_weights(x, lattice, lo, inv_h, shape, idx, w):
-    """The eight trilinear nodes and weights of a lattice around x, with no wall checks."""
-    sy = shape[1] + (1 if lattice == 1 else 0)
-    sz = shape[2] + (1 if lattice == 2 else 0)
-    s0 = (x[0] - lo[0]) * inv_h[0] - (0.0 if lattice == 0 else 0.5)
-    s1 = (x[1] - lo[1]) * inv_h[1] - (0.0 if lattice == 1 else 0.5)
-    s2 = (x[2] - lo[2]) * inv_h[2] - (0.0 if lattice == 2 else 0.5)
-    i0 = int(np.floor(s0))
-    j0 = int(np.floor(s1))
-    k0 = int(np.floor(s2))
-    fx, fy, fz = s0 - i0, s1 - j0, s2 - k0
-    m = 0
-    for a in range(2):
-        wa = fx if a == 1 else 1.0 - fx
-        for b in range(2):
-            wb = fy if b == 1 else 1.0 - fy
-            for c in range(2):
-                idx[m] = ((i0 + a) * sy + j0 + b) * sz + k0 + c
-                w[m] = wa * wb * (fz if c == 1 else 1.0 - fz)
-                m += 1
+    """The eight trilinear nodes and weights of a lattice around x, with no wall checks (the
+    weights of interior cells, `gather_plain` and the deposits there)."""
+    s0, s1, s2, _, _, _ = grid_coordinates(x[0], x[1], x[2], lo, inv_h, shape)
+    i0, j0, k0, fx, fy, fz, sy, sz = plain_corner(s0, s1, s2, lattice, shape)
+    for q in range(8):
+        idx[q], w[q] = trilinear_node(q, i0, j0, k0, fx, fy, fz, sy, sz)
     return 8
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def node_weights(x, lattice, plain, lo, inv_h, shape, kappa, aperture, reach, cell, idx, w):
-    """`plain_weights` in interior cells, `lattice_weights` elsewhere; a point whose cell lattice has
-    no node that counts falls back to its own cell (weight one)."""
-    if plain:
-        return plain_weights(x, lattice, lo, inv_h, shape, idx, w)
-    m = lattice_weights(x, lattice, lo, inv_h, shape, kappa, aperture, reach, cell, idx, w)
-    if m == 0 and lattice < 0:
-        idx[0] = (cell[0] * shape[1] + cell[1]) * shape[2] + cell[2]
+def gather_plain(pack, s0, s1, s2, lattice, shape):
+    """`gather_rows` over the eight plain trilinear nodes of a lattice around the point s."""
+    i0, j0, k0, fx, fy, fz, sy, sz = plain_corner(s0, s1, s2, lattice, shape)
+    g0 = g1 = g2 = g3 = 0.0
+    for q in range(8):
+        row, wq = trilinear_node(q, i0, j0, k0, fx, fy, fz, sy, sz)
+        g0 += wq * pack[row, 0]
+        g1 += wq * pack[row, 1]
+        g2 += wq * pack[row, 2]
+        g3 += wq * pack[row, 3]
+    return g0, g1, g2, g3
+
+
+@njit(cache=True, error_model="numpy")
+def wall_stencil(s0, s1, s2, ci, cj, ck, shape, kappa, ax, ay, az, mask, idx, w, m):
+    """Nodes and weights of the four lattices around the point s in a cell (ci, cj, ck) next to a
+    wall (reach mask ``mask``): row r fills idx/w[8r:8r + m[r]], r = 0 the cell centres, r = 1 + d
+    the d-faces (`_wall_weights`).  A point whose cell lattice has no node that counts falls back
+    to its own cell (weight one)."""
+    c0, c1, c2 = s0 - 0.5, s1 - 0.5, s2 - 0.5
+    m[0] = _wall_weights(c0, c1, c2, -1, shape, kappa, mask, ci, cj, ck, idx, w, 0)
+    if m[0] == 0:
+        idx[0] = (ci * shape[1] + cj) * shape[2] + ck
         w[0] = 1.0
-        m = 1
-    return m
+        m[0] = 1
+    m[1] = _wall_weights(s0, c1, c2, 0, shape, ax, mask, ci, cj, ck, idx, w, 8)
+    m[2] = _wall_weights(c0, s1, c2, 1, shape, ay, mask, ci, cj, ck, idx, w, 16)
+    m[3] = _wall_weights(c0, c1, s2, 2, shape, az, mask, ci, cj, ck, idx, w, 24)

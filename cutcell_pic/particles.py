@@ -23,9 +23,11 @@ from numba import njit
 from .cutcell import REGULAR, CutCells
 from .drag import drag_law_id, drag_per_volume
 from .errors import CutCellPicError
-from .interpolate import interior_cells, locate, node_weights, reach_masks
-from .stress import StressModel, correct_velocity
-from .walls import BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, collide, count_crossings
+from .interpolate import (gather_plain, gather_rows, grid_coordinates, interior_cells, plain_corner, reach_masks,
+                          trilinear_node, wall_stencil)
+from .stress import StressModel, corrected_component, stress_scale
+from .walls import (BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, count_crossings, facet_free_blocks,
+                    meets_no_wall, periodic_image, wall_step)
 
 
 MIN_SEED_FRACTION = 0.05  # cells with less fluid get no parcel at seeding
@@ -280,6 +282,7 @@ class ParticlePhase:
         self.aperture = cells.area_fraction
         self.reach = reach_masks(self.kappa, *self.aperture)
         self.interior = interior_cells(self.kappa, *self.aperture)
+        self.free_block = facet_free_blocks(cells.facet_ptr, self.kappa)
         self.box_kind = np.full((3, 2), BOX_WALL, dtype=np.int64)
         names = {"wall": BOX_WALL, "open": BOX_OPEN, "periodic": BOX_PERIODIC}
         for face, kind in settings.box_faces.items():
@@ -382,47 +385,47 @@ class ParticlePhase:
         small cells hand their share to their merge target, a cut cell filled beyond ε_s = 1 passes
         its excess to its open neighbours, and no cell is clipped.
         """
-        vol, mom, bsum, bvsum = _deposit(parcels.position, parcels.velocity, parcels.volume, parcels.drag,
-                                         parcels.status, self.lo, self.inv_h, self.shape, self.kappa,
-                                         self.aperture[0], self.aperture[1], self.aperture[2], self.reach,
-                                         self.interior)
-        eps_s, v_s = _group_average(vol.ravel(), mom.reshape(-1, 3), self.target, self.group_fluid)
+        cell_sums, face_sums = _deposit(parcels.position, parcels.velocity, parcels.volume, parcels.drag,
+                                        parcels.status, self.lo, self.inv_h, self.shape, self.kappa,
+                                        self.aperture[0], self.aperture[1], self.aperture[2], self.reach,
+                                        self.interior)
+        eps_s, v_s = _group_average(cell_sums, self.target, self.group_fluid)
         eps_s, v_s = _spread_overfull(eps_s.reshape(self.kappa.shape), v_s.reshape(self.kappa.shape + (3,)), self.cells)
-        beta = [bsum[d] * self.inv_face_volume[d] for d in range(3)]
-        beta_vs = [bvsum[d] * self.inv_face_volume[d] for d in range(3)]
+        beta = [face_sums[d][:, 0].reshape(self.aperture[d].shape) * self.inv_face_volume[d] for d in range(3)]
+        beta_vs = [face_sums[d][:, 1].reshape(self.aperture[d].shape) * self.inv_face_volume[d] for d in range(3)]
         return eps_s, v_s, beta, beta_vs
 
     def advance(self, parcels: Parcels, dt: float, u_gas, p_gas, eps_s, v_s, rho_g: float, mu_g: float,
                 gravity) -> int:
         """One parcel step (drag and body force, A_coll, move, walls); returns parcels that left."""
         stress = self.settings.stress
-        start = parcels.position.copy()
         field = stress.cell_field(eps_s)
         packs = [_pack_faces(u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d]),
                              self.box_kind[d, 0] == BOX_PERIODIC) for d in range(3)]
         pack_c = np.ascontiguousarray(np.column_stack([eps_s.ravel(), v_s.reshape(-1, 3)]))
-        _advance(parcels.position, parcels.velocity, parcels.diameter, parcels.density, parcels.drag, parcels.status,
-                 float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.aperture[0], self.aperture[1],
-                 self.aperture[2], self.reach, self.interior, packs[0], packs[1], packs[2], pack_c, self.drag_id,
-                 float(rho_g), float(mu_g), np.asarray(gravity, dtype=float), stress.parameters())
-        return collide(parcels.position, parcels.velocity, start, parcels.status, self.geom.triangles,
-                       self.geom.normals, self.outlet_facet, self.cells.facet_ptr, self.cells.facet_index,
-                       self.kappa, self.lo, self.hi, self.h, self.box_kind,
-                       float(self.settings.restitution_normal), float(self.settings.restitution_tangential))
+        walls = (self.geom.triangles, self.geom.normals, self.outlet_facet, self.cells.facet_ptr, self.cells.facet_index,
+                 self.hi, self.h, self.box_kind, float(self.settings.restitution_normal),
+                 float(self.settings.restitution_tangential))
+        return _advance(parcels.position, parcels.velocity, parcels.diameter, parcels.density, parcels.drag,
+                        parcels.status, float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.aperture[0],
+                        self.aperture[1], self.aperture[2], self.reach, self.interior, self.free_block, packs[0],
+                        packs[1], packs[2], pack_c, self.drag_id, float(rho_g), float(mu_g),
+                        np.asarray(gravity, dtype=float), stress.parameters(), walls)
 
 
 @njit(cache=True, error_model="numpy")
-def _group_average(vol, mom, target, group_fluid):
-    """ε_s = (group solids volume) / (group fluid volume) and v_s = group momentum / volume, per cell."""
-    n = vol.shape[0]
+def _group_average(cell_sums, target, group_fluid):
+    """ε_s = (group solids volume) / (group fluid volume) and v_s = group momentum / volume, per cell,
+    from the deposited (volume, momentum) rows of ``cell_sums``."""
+    n = cell_sums.shape[0]
     gvol = np.zeros(n)
     gmom = np.zeros((n, 3))
     for c in range(n):
         t = target[c]
         if t >= 0:
-            gvol[t] += vol[c]
+            gvol[t] += cell_sums[c, 0]
             for d in range(3):
-                gmom[t, d] += mom[c, d]
+                gmom[t, d] += cell_sums[c, 1 + d]
     eps_s = np.zeros(n)
     v_s = np.zeros((n, 3))
     for c in range(n):
@@ -438,7 +441,8 @@ def _group_average(vol, mom, target, group_fluid):
 
 @njit(cache=True, error_model="numpy")
 def _pack_faces(u_d, p, stress_field, aperture, d, h, periodic):
-    """(faces, 3) columns: u_d, ∂p/∂x_d and ∂(stress field)/∂x_d on the d-faces.
+    """(faces, 4) columns: u_d, ∂p/∂x_d, ∂(stress field)/∂x_d on the d-faces and 0 (a node's row
+    fills 32 bytes).
 
     Gradients are (f_R − f_L)/h on open interior faces.  On the box faces the pressure gradient
     is the one of the next interior face (a parcel at a wall still feels the hydrostatic
@@ -447,7 +451,7 @@ def _pack_faces(u_d, p, stress_field, aperture, d, h, periodic):
     (interpolation skips them).
     """
     sx, sy, sz = aperture.shape
-    out = np.zeros((sx * sy * sz, 3))
+    out = np.zeros((sx * sy * sz, 4))
     n_d = p.shape[d]
     m = 0
     for i in range(sx):
@@ -519,95 +523,126 @@ def _spread_overfull(eps_s, v_s, cells, limit=1.0):
 
 @njit(cache=True, error_model="numpy")
 def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, ax, ay, az, reach, interior):
+    """Scatter the active parcels with their interpolation weights w (plain trilinear in interior
+    cells, `wall_stencil` elsewhere).
+
+    Returns cell_sums (cells, 4): Σ w V_p and Σ w V_p v_p; and per axis d, face_sums[d]
+    (d-faces, 2): Σ w β̃_p V_p and Σ w β̃_p V_p v_p,d.
+    """
     nx, ny, nz = shape[0], shape[1], shape[2]
-    vol = np.zeros(nx * ny * nz)
-    mom = np.zeros((nx * ny * nz, 3))
-    bsum = (np.zeros((nx + 1) * ny * nz), np.zeros(nx * (ny + 1) * nz), np.zeros(nx * ny * (nz + 1)))
-    bvsum = (np.zeros((nx + 1) * ny * nz), np.zeros(nx * (ny + 1) * nz), np.zeros(nx * ny * (nz + 1)))
-    apertures = (ax, ay, az)
-    idx = np.empty(8, dtype=np.int64)
-    w = np.empty(8)
+    cell_sums = np.zeros((nx * ny * nz, 4))
+    face_sums = (np.zeros(((nx + 1) * ny * nz, 2)), np.zeros((nx * (ny + 1) * nz, 2)), np.zeros((nx * ny * (nz + 1), 2)))
+    idx = np.empty(32, dtype=np.int64)
+    w = np.empty(32)
+    m = np.empty(4, dtype=np.int64)
     for n in range(position.shape[0]):
         if status[n] != PARCEL_ACTIVE:
             continue
-        x = position[n]
-        cell = locate(x, lo, inv_h, shape)
-        plain = interior[cell[0], cell[1], cell[2]]
-        m = node_weights(x, -1, plain, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
+        s0, s1, s2, ci, cj, ck = grid_coordinates(position[n, 0], position[n, 1], position[n, 2], lo, inv_h, shape)
         vp = volume[n]
-        for q in range(m):
-            vol[idx[q]] += w[q] * vp
-            for d in range(3):
-                mom[idx[q], d] += w[q] * vp * velocity[n, d]
         coef = drag[n] * vp
-        for d in range(3):
-            m = node_weights(x, d, plain, lo, inv_h, shape, kappa, apertures[d], reach, cell, idx, w)
-            for q in range(m):
-                bsum[d][idx[q]] += w[q] * coef
-                bvsum[d][idx[q]] += w[q] * coef * velocity[n, d]
-    return (vol.reshape((nx, ny, nz)), mom.reshape((nx, ny, nz, 3)),
-            (bsum[0].reshape((nx + 1, ny, nz)), bsum[1].reshape((nx, ny + 1, nz)), bsum[2].reshape((nx, ny, nz + 1))),
-            (bvsum[0].reshape((nx + 1, ny, nz)), bvsum[1].reshape((nx, ny + 1, nz)), bvsum[2].reshape((nx, ny, nz + 1))))
+        if interior[ci, cj, ck]:
+            _scatter_plain(cell_sums, s0, s1, s2, -1, shape, vp, velocity, n, 0)
+            _scatter_plain(face_sums[0], s0, s1, s2, 0, shape, coef, velocity, n, 0)
+            _scatter_plain(face_sums[1], s0, s1, s2, 1, shape, coef, velocity, n, 1)
+            _scatter_plain(face_sums[2], s0, s1, s2, 2, shape, coef, velocity, n, 2)
+        else:
+            wall_stencil(s0, s1, s2, ci, cj, ck, shape, kappa, ax, ay, az, reach[ci, cj, ck], idx, w, m)
+            _scatter_rows(cell_sums, idx, w, 0, m[0], vp, velocity, n, 0)
+            _scatter_rows(face_sums[0], idx, w, 8, m[1], coef, velocity, n, 0)
+            _scatter_rows(face_sums[1], idx, w, 16, m[2], coef, velocity, n, 1)
+            _scatter_rows(face_sums[2], idx, w, 24, m[3], coef, velocity, n, 2)
+    return cell_sums, face_sums
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _add_row(sums, row, t, velocity, n, d0):
+    """sums[row] += t · (1, v_d0, v_d0+1, …) over the columns of ``sums`` (v = velocity[n])."""
+    sums[row, 0] += t
+    for c in range(1, sums.shape[1]):
+        sums[row, c] += t * velocity[n, d0 + c - 1]
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _scatter_plain(sums, s0, s1, s2, lattice, shape, amount, velocity, n, d0):
+    """`_add_row` of w · amount at the eight plain trilinear nodes of a lattice around the point s."""
+    i0, j0, k0, fx, fy, fz, sy, sz = plain_corner(s0, s1, s2, lattice, shape)
+    for q in range(8):
+        row, wq = trilinear_node(q, i0, j0, k0, fx, fy, fz, sy, sz)
+        _add_row(sums, row, wq * amount, velocity, n, d0)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _scatter_rows(sums, idx, w, base, m, amount, velocity, n, d0):
+    """`_add_row` of w_q · amount at the m listed nodes from slot ``base``."""
+    for q in range(base, base + m):
+        _add_row(sums, idx[q], w[q] * amount, velocity, n, d0)
 
 
 @njit(cache=True, error_model="numpy")
 def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h, shape, kappa, ax, ay, az,
-             reach, interior, pack_x, pack_y, pack_z, pack_c, drag_id, rho_g, mu_g, gravity, stress_params):
-    """Drag and body force (implicit), A_coll and the move, for every active parcel.
+             reach, interior, free_block, pack_x, pack_y, pack_z, pack_c, drag_id, rho_g, mu_g, gravity, stress_params,
+             walls):
+    """Drag and body force (implicit), A_coll, the move and the walls, for every active parcel;
+    returns the number of parcels that left.
 
-    pack_d (faces of axis d, 3): u_d, ∂p/∂x_d and the stress gradient's d-component;
+    pack_d (faces of axis d, 4): u_d, ∂p/∂x_d, the stress gradient's d-component and 0;
     pack_c (cells, 4): ε_s and v_s — packed so each node's values share a cache line.
+    walls: (triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t) of `wall_step`.
     """
-    idx = np.empty(8, dtype=np.int64)
-    w = np.empty(8)
-    face = np.zeros(9)  # u, ∂p/∂x, stress gradient for d = 0, 1, 2
-    cellv = np.zeros(4)
-    vs = np.empty(3)
-    gt = np.empty(3)
-    v_tilde = np.empty(3)
-    v_new = np.empty(3)
-    nx, ny, nz = shape[0], shape[1], shape[2]
+    triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t = walls
+    h0, h1, h2 = h[0], h[1], h[2]
+    periodic = (box_kind[0, 0] == BOX_PERIODIC, box_kind[1, 0] == BOX_PERIODIC, box_kind[2, 0] == BOX_PERIODIC)
+    idx = np.empty(32, dtype=np.int64)
+    w = np.empty(32)
+    m = np.empty(4, dtype=np.int64)
+    start = np.empty(3)
+    p = np.empty(3)
+    q = np.empty(3)
+    n_left = 0
     for n in range(position.shape[0]):
         if status[n] != PARCEL_ACTIVE:
             continue
-        x = position[n]
-        cell = locate(x, lo, inv_h, shape)
-        plain = interior[cell[0], cell[1], cell[2]]
-        m = node_weights(x, 0, plain, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
-        _gather_pack(pack_x, idx, w, m, face, 0)
-        m = node_weights(x, 1, plain, lo, inv_h, shape, kappa, ay, reach, cell, idx, w)
-        _gather_pack(pack_y, idx, w, m, face, 3)
-        m = node_weights(x, 2, plain, lo, inv_h, shape, kappa, az, reach, cell, idx, w)
-        _gather_pack(pack_z, idx, w, m, face, 6)
-        m = node_weights(x, -1, plain, lo, inv_h, shape, kappa, ax, reach, cell, idx, w)
-        _gather_pack(pack_c, idx, w, m, cellv, 0)
-        es = cellv[0]
         for d in range(3):
-            vs[d] = cellv[1 + d]
-            gt[d] = face[3 * d + 2]
-        ux, uy, uz = face[0], face[3], face[6]
+            start[d] = position[n, d]
+        s0, s1, s2, ci, cj, ck = grid_coordinates(start[0], start[1], start[2], lo, inv_h, shape)
+        if interior[ci, cj, ck]:
+            es, vs0, vs1, vs2 = gather_plain(pack_c, s0, s1, s2, -1, shape)
+            ux, dpx, gx, _ = gather_plain(pack_x, s0, s1, s2, 0, shape)
+            uy, dpy, gy, _ = gather_plain(pack_y, s0, s1, s2, 1, shape)
+            uz, dpz, gz, _ = gather_plain(pack_z, s0, s1, s2, 2, shape)
+        else:
+            wall_stencil(s0, s1, s2, ci, cj, ck, shape, kappa, ax, ay, az, reach[ci, cj, ck], idx, w, m)
+            es, vs0, vs1, vs2 = gather_rows(pack_c, idx, w, 0, m[0])
+            ux, dpx, gx, _ = gather_rows(pack_x, idx, w, 8, m[1])
+            uy, dpy, gy, _ = gather_rows(pack_y, idx, w, 16, m[2])
+            uz, dpz, gz, _ = gather_rows(pack_z, idx, w, 24, m[3])
         slip = np.sqrt((ux - velocity[n, 0]) ** 2 + (uy - velocity[n, 1]) ** 2 + (uz - velocity[n, 2]) ** 2)
         beta = drag_per_volume(drag_id, 1.0 - es, slip, diameter[n], rho_g, mu_g)
         drag[n] = beta
         rho_p = density[n]
         rate = dt * beta / rho_p  # Δt / τ_p
-        for d in range(3):
-            v_tilde[d] = (velocity[n, d] + dt * (gravity[d] - face[3 * d + 1] / rho_p) + rate * face[3 * d]) / (1.0 + rate)
         tau_p = rho_p / beta if beta > 0 else 1e300
-        correct_velocity(stress_params, v_tilde, vs, gt, es, rho_p, dt, tau_p, gravity, v_new)
+        scale = stress_scale(stress_params, es, rho_p, dt, tau_p)
+        v0 = _new_velocity(velocity[n, 0], ux, dpx, gx, vs0, gravity[0], dt, rho_p, rate, stress_params, scale)
+        v1 = _new_velocity(velocity[n, 1], uy, dpy, gy, vs1, gravity[1], dt, rho_p, rate, stress_params, scale)
+        v2 = _new_velocity(velocity[n, 2], uz, dpz, gz, vs2, gravity[2], dt, rho_p, rate, stress_params, scale)
+        velocity[n, 0], velocity[n, 1], velocity[n, 2] = v0, v1, v2
+        position[n, 0], position[n, 1], position[n, 2] = start[0] + dt * v0, start[1] + dt * v1, start[2] + dt * v2
+        if not meets_no_wall(free_block[ci, cj, ck], start[0], start[1], start[2], position[n, 0], position[n, 1],
+                             position[n, 2], h0, h1, h2):
+            n_left += wall_step(n, start, position, velocity, status, triangles, normals, outlet_facet, facet_ptr,
+                                facet_index, kappa, lo, hi, h, box_kind, e_n, e_t, p, q)
+            continue
         for d in range(3):
-            velocity[n, d] = v_new[d]
-            position[n, d] = x[d] + dt * v_new[d]
+            if periodic[d]:
+                position[n, d] = periodic_image(position[n, d], lo[d], hi[d])
+    return n_left
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _gather_pack(pack, idx, w, m, out, offset):
-    """out[offset + c] = Σ_q w_q pack[idx_q, c] for every column c of the pack."""
-    n_col = pack.shape[1]
-    for c in range(n_col):
-        out[offset + c] = 0.0
-    for q in range(m):
-        row = idx[q]
-        wq = w[q]
-        for c in range(n_col):
-            out[offset + c] += wq * pack[row, c]
+def _new_velocity(v, u, dp, grad, vs, g, dt, rho_p, rate, stress_params, scale):
+    """One component of V^{n+1}: Ṽ = (V^n + Δt (g − ∂p/∂x / ρ_p) + (Δt/τ_p) u_g) / (1 + Δt/τ_p) (drag
+    implicit, ``rate`` = Δt/τ_p), then A_coll (`corrected_component`)."""
+    v_tilde = (v + dt * (g - dp / rho_p) + rate * u) / (1.0 + rate)
+    return corrected_component(stress_params, v_tilde, vs, grad, g, scale)

@@ -82,46 +82,50 @@ class StressModel:
         return np.array([self.model_id, self.restitution, self.e1, self.e2, 1.0 if self.case_1a else 0.0])
 
 
-@njit(cache=True, error_model="numpy")
-def correct_velocity(params, v_tilde, v_s, grad, eps_s, rho_p, dt, tau_p, gravity, out):
-    """Apply the chosen model to one parcel: ``v_tilde`` → ``out`` (all (3,) arrays)."""
+@njit(cache=True, inline="always", error_model="numpy")
+def stress_scale(params, eps_s, rho_p, dt, tau_p):
+    """The factor of −∇τ in δV: Δt / (ρ_p ε_s) (Snider), Δt / (ρ_p ε_s (1 + Δt/τ_p)) (mfix-exa);
+    0 for the models that do not use it."""
     model = int(params[0])
-    for d in range(3):
-        out[d] = v_tilde[d]
+    if model != SNIDER and model != MFIX_EXA:
+        return 0.0
+    scale = dt / (rho_p * max(eps_s, 1e-6))
+    if model == MFIX_EXA:
+        scale /= 1.0 + dt / tau_p
+    return scale
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def corrected_component(params, u, big_u, grad, gravity, scale):
+    """One Cartesian component of Ṽ_p → V^{n+1} by the chosen model (the models act per direction).
+
+    u = Ṽ_d, big_u = v_s,d, grad = ∂(τ or χ)/∂x_d and gravity = g_d at the parcel; ``scale`` from
+    `stress_scale`.
+    """
+    model = int(params[0])
     if model == NO_STRESS:
-        return
+        return u
     if model == SNIDER or model == MFIX_EXA:
-        factor = 1.0 + params[1]
-        scale = dt / (rho_p * max(eps_s, 1e-6))
-        if model == MFIX_EXA:
-            scale /= 1.0 + dt / tau_p
-        for d in range(3):
-            dv = -scale * grad[d]
-            clip = factor * (v_s[d] - v_tilde[d])
-            if grad[d] <= 0.0:
-                corr = max(min(dv, clip), 0.0)
-            else:
-                corr = min(max(dv, clip), 0.0)
-            out[d] = v_tilde[d] + corr
-        return
-    e1, e2, case_1a = params[2], params[3], params[4] > 0.5
-    for d in range(3):
-        big_d = -grad[d]
-        if big_d == 0.0:
-            continue
-        u = v_tilde[d]
-        big_u = v_s[d]
-        rel = u - big_u
-        if u * big_u > 0.0:
-            if u * big_d > 0.0:
-                if abs(big_u) > abs(u):
-                    u = big_u - e1 * rel
-            elif abs(u) > abs(big_u):
+        dv = -scale * grad
+        clip = (1.0 + params[1]) * (big_u - u)
+        if grad <= 0.0:
+            return u + max(min(dv, clip), 0.0)
+        return u + min(max(dv, clip), 0.0)
+    e1, e2 = params[2], params[3]
+    big_d = -grad
+    if big_d == 0.0:
+        return u
+    rel = u - big_u
+    if u * big_u > 0.0:
+        if u * big_d > 0.0:
+            if abs(big_u) > abs(u):
                 u = big_u - e1 * rel
-            else:
-                u = e2 * u
-        elif big_u * big_d > 0.0:
+        elif abs(u) > abs(big_u):
             u = big_u - e1 * rel
-        if case_1a and big_d * gravity[d] < 0.0 and u * gravity[d] > 0.0:
-            u = -e1 * u
-        out[d] = u
+        else:
+            u = e2 * u
+    elif big_u * big_d > 0.0:
+        u = big_u - e1 * rel
+    if params[4] > 0.5 and big_d * gravity < 0.0 and u * gravity > 0.0:
+        u = -e1 * u
+    return u

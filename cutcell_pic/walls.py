@@ -61,113 +61,148 @@ def _segment_cells(p, q, lo, h, nx, ny, nz):
 
 
 @njit(cache=True, error_model="numpy")
-def collide(position, velocity, start, status, triangles, normals, outlet_facet, facet_ptr, facet_index,
-            kappa, lo, hi, h, box_kind, e_n, e_t):
-    """Reflect every parcel's step start → position off the walls it crosses (in place).
+def facet_free_blocks(facet_ptr, kappa):
+    """Cells whose 3×3×3 block lies inside the grid, holds fluid everywhere and lists no facet: a
+    step of less than half a cell from such a cell meets no wall (`meets_no_wall`)."""
+    nx, ny, nz = kappa.shape
+    free = np.zeros((nx, ny, nz), dtype=np.bool_)
+    for i in range(1, nx - 1):
+        for j in range(1, ny - 1):
+            for k in range(1, nz - 1):
+                ok = True
+                for a in range(i - 1, i + 2):
+                    for b in range(j - 1, j + 2):
+                        for c in range(k - 1, k + 2):
+                            cell = (a * ny + b) * nz + c
+                            if kappa[a, b, c] <= 0.0 or facet_ptr[cell + 1] > facet_ptr[cell]:
+                                ok = False
+                free[i, j, k] = ok
+    return free
 
-    ``box_kind`` (3, 2): BOX_WALL, BOX_OPEN (parcels leave) or BOX_PERIODIC per box face.
-    Returns the number of parcels that left through outlets or open box faces.
+
+@njit(cache=True, inline="always", error_model="numpy")
+def meets_no_wall(free_block, p0, p1, p2, q0, q1, q2, h0, h1, h2):
+    """True when the step p → q certainly crosses no facet and no box face: it starts in a
+    `facet_free_blocks` cell and moves less than half a cell along every axis."""
+    return free_block and abs(q0 - p0) < 0.5 * h0 and abs(q1 - p1) < 0.5 * h1 and abs(q2 - p2) < 0.5 * h2
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def periodic_image(x, lo, hi):
+    """x wrapped into [lo, hi) along a periodic axis."""
+    return lo + (x - lo) % (hi - lo)
+
+
+@njit(cache=True, error_model="numpy")
+def wall_step(n, start, position, velocity, status, triangles, normals, outlet_facet, facet_ptr, facet_index, kappa,
+              lo, hi, h, box_kind, e_n, e_t, p, q):
+    """Apply the walls to parcel n's step from ``start`` ((3,)) to ``position[n]`` (in place);
+    returns 1 if it left through an outlet or an open box face (its status says so), else 0.
+    ``p``, ``q`` are (3,) work arrays.
+    """
+    for d in range(3):
+        q[d] = position[n, d]
+    if _reflect(n, start, q, p, velocity, triangles, normals, outlet_facet, facet_ptr, facet_index, kappa, lo, hi, h,
+                box_kind, e_n, e_t):
+        status[n] = PARCEL_LEFT
+        return 1
+    for d in range(3):
+        position[n, d] = periodic_image(q[d], lo[d], hi[d]) if box_kind[d, 0] == BOX_PERIODIC else q[d]
+    return 0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _reflect(n, start, q, p, velocity, triangles, normals, outlet_facet, facet_ptr, facet_index, kappa, lo, hi, h,
+             box_kind, e_n, e_t):
+    """Reflect the step ``start`` → ``q`` of parcel n off the facets and box faces it crosses: ``q``
+    becomes the end point, ``velocity[n]`` the reflected velocity.  Returns True if the parcel hit an
+    outlet facet or an open box face (it leaves).  ``box_kind`` (3, 2): BOX_WALL, BOX_OPEN or
+    BOX_PERIODIC per box face; ``p`` a (3,) work array.
     """
     nx, ny, nz = kappa.shape
-    n_left = 0
-    p = np.empty(3)
-    q = np.empty(3)
-    for n in range(position.shape[0]):
-        if status[n] != PARCEL_ACTIVE:
-            continue
+    for d in range(3):
+        p[d] = start[d]
+    last_facet = -1
+    for _bounce in range(MAX_BOUNCES):
+        # candidate facets: the cells of the segment's bounding box
+        i0, i1, j0, j1, k0, k1 = _segment_cells(p, q, lo, h, nx, ny, nz)
+        t_hit = 2.0
+        f_hit = -1
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                for k in range(k0, k1 + 1):
+                    c = (i * ny + j) * nz + k
+                    for m in range(facet_ptr[c], facet_ptr[c + 1]):
+                        f = facet_index[m]
+                        if f == last_facet:
+                            continue
+                        t = segment_hits_triangle(p, q, triangles[f, 0], triangles[f, 1], triangles[f, 2])
+                        if t > 0.0 and t < t_hit:
+                            # only a crossing from the fluid side (moving into the wall) counts
+                            dn = ((q[0] - p[0]) * normals[f, 0] + (q[1] - p[1]) * normals[f, 1]
+                                  + (q[2] - p[2]) * normals[f, 2])
+                            if dn > 0.0:
+                                t_hit = t
+                                f_hit = f
+        # box faces
+        box_axis = -1
+        box_side = 0
         for d in range(3):
-            p[d] = start[n, d]
-            q[d] = position[n, d]
-        last_facet = -1
-        for _bounce in range(MAX_BOUNCES):
-            # candidate facets: the cells of the segment's bounding box
-            i0, i1, j0, j1, k0, k1 = _segment_cells(p, q, lo, h, nx, ny, nz)
-            t_hit = 2.0
-            f_hit = -1
-            for i in range(i0, i1 + 1):
-                for j in range(j0, j1 + 1):
-                    for k in range(k0, k1 + 1):
-                        c = (i * ny + j) * nz + k
-                        for m in range(facet_ptr[c], facet_ptr[c + 1]):
-                            f = facet_index[m]
-                            if f == last_facet:
-                                continue
-                            t = segment_hits_triangle(p, q, triangles[f, 0], triangles[f, 1], triangles[f, 2])
-                            if t > 0.0 and t < t_hit:
-                                # only a crossing from the fluid side (moving into the wall) counts
-                                dn = ((q[0] - p[0]) * normals[f, 0] + (q[1] - p[1]) * normals[f, 1]
-                                      + (q[2] - p[2]) * normals[f, 2])
-                                if dn > 0.0:
-                                    t_hit = t
-                                    f_hit = f
-            # box faces
-            box_axis = -1
-            box_side = 0
-            for d in range(3):
-                for side in range(2):
-                    if box_kind[d, side] == BOX_PERIODIC:
-                        continue
-                    plane = lo[d] if side == 0 else hi[d]
-                    dq = q[d] - p[d]
-                    if (side == 0 and q[d] < plane and dq < 0.0) or (side == 1 and q[d] > plane and dq > 0.0):
-                        t = (plane - p[d]) / dq
-                        if 0.0 <= t < t_hit:
-                            t_hit = max(t, 0.0)
-                            box_axis, box_side = d, side
-                            f_hit = -1
-            if f_hit < 0 and box_axis < 0:
-                break
-            if box_axis >= 0:
-                nrm0, nrm1, nrm2 = 0.0, 0.0, 0.0
-                if box_axis == 0:
-                    nrm0 = 1.0 if box_side == 1 else -1.0
-                elif box_axis == 1:
-                    nrm1 = 1.0 if box_side == 1 else -1.0
-                else:
-                    nrm2 = 1.0 if box_side == 1 else -1.0
-                leave = box_kind[box_axis, box_side] == BOX_OPEN
-                last_facet = -1
+            for side in range(2):
+                if box_kind[d, side] == BOX_PERIODIC:
+                    continue
+                plane = lo[d] if side == 0 else hi[d]
+                dq = q[d] - p[d]
+                if (side == 0 and q[d] < plane and dq < 0.0) or (side == 1 and q[d] > plane and dq > 0.0):
+                    t = (plane - p[d]) / dq
+                    if 0.0 <= t < t_hit:
+                        t_hit = max(t, 0.0)
+                        box_axis, box_side = d, side
+                        f_hit = -1
+        if f_hit < 0 and box_axis < 0:
+            break
+        if box_axis >= 0:
+            nrm0, nrm1, nrm2 = 0.0, 0.0, 0.0
+            if box_axis == 0:
+                nrm0 = 1.0 if box_side == 1 else -1.0
+            elif box_axis == 1:
+                nrm1 = 1.0 if box_side == 1 else -1.0
             else:
-                nrm0, nrm1, nrm2 = normals[f_hit, 0], normals[f_hit, 1], normals[f_hit, 2]
-                leave = outlet_facet[f_hit]
-                last_facet = f_hit
-            if leave:
-                status[n] = PARCEL_LEFT
-                n_left += 1
-                break
-            # hit point, then the rest of the displacement and the velocity reflected
-            hx = p[0] + t_hit * (q[0] - p[0])
-            hy = p[1] + t_hit * (q[1] - p[1])
-            hz = p[2] + t_hit * (q[2] - p[2])
-            rx, ry, rz = q[0] - hx, q[1] - hy, q[2] - hz
-            rn = rx * nrm0 + ry * nrm1 + rz * nrm2
-            rx, ry, rz = e_t * (rx - rn * nrm0) - e_n * rn * nrm0, e_t * (ry - rn * nrm1) - e_n * rn * nrm1, \
-                e_t * (rz - rn * nrm2) - e_n * rn * nrm2
-            vn = velocity[n, 0] * nrm0 + velocity[n, 1] * nrm1 + velocity[n, 2] * nrm2
-            if vn > 0.0:
-                velocity[n, 0] = e_t * (velocity[n, 0] - vn * nrm0) - e_n * vn * nrm0
-                velocity[n, 1] = e_t * (velocity[n, 1] - vn * nrm1) - e_n * vn * nrm1
-                velocity[n, 2] = e_t * (velocity[n, 2] - vn * nrm2) - e_n * vn * nrm2
-            # step off the wall by a round-off margin so the next test starts on the fluid side
-            off = 1e-9 * min(h[0], min(h[1], h[2]))
-            p[0], p[1], p[2] = hx - off * nrm0, hy - off * nrm1, hz - off * nrm2
-            q[0], q[1], q[2] = p[0] + rx, p[1] + ry, p[2] + rz
-        if status[n] != PARCEL_ACTIVE:
-            continue
-        ci = min(max(int(np.floor((q[0] - lo[0]) / h[0])), 0), nx - 1)
-        cj = min(max(int(np.floor((q[1] - lo[1]) / h[1])), 0), ny - 1)
-        ck = min(max(int(np.floor((q[2] - lo[2]) / h[2])), 0), nz - 1)
-        if kappa[ci, cj, ck] <= 0.0:
-            # unresolved (e.g. more bounces than allowed): stay where the step started
-            for d in range(3):
-                q[d] = start[n, d]
-                velocity[n, d] = -e_n * velocity[n, d]
+                nrm2 = 1.0 if box_side == 1 else -1.0
+            leave = box_kind[box_axis, box_side] == BOX_OPEN
+            last_facet = -1
+        else:
+            nrm0, nrm1, nrm2 = normals[f_hit, 0], normals[f_hit, 1], normals[f_hit, 2]
+            leave = outlet_facet[f_hit]
+            last_facet = f_hit
+        if leave:
+            return True
+        # hit point, then the rest of the displacement and the velocity reflected
+        hx = p[0] + t_hit * (q[0] - p[0])
+        hy = p[1] + t_hit * (q[1] - p[1])
+        hz = p[2] + t_hit * (q[2] - p[2])
+        rx, ry, rz = q[0] - hx, q[1] - hy, q[2] - hz
+        rn = rx * nrm0 + ry * nrm1 + rz * nrm2
+        rx, ry, rz = e_t * (rx - rn * nrm0) - e_n * rn * nrm0, e_t * (ry - rn * nrm1) - e_n * rn * nrm1, \
+            e_t * (rz - rn * nrm2) - e_n * rn * nrm2
+        vn = velocity[n, 0] * nrm0 + velocity[n, 1] * nrm1 + velocity[n, 2] * nrm2
+        if vn > 0.0:
+            velocity[n, 0] = e_t * (velocity[n, 0] - vn * nrm0) - e_n * vn * nrm0
+            velocity[n, 1] = e_t * (velocity[n, 1] - vn * nrm1) - e_n * vn * nrm1
+            velocity[n, 2] = e_t * (velocity[n, 2] - vn * nrm2) - e_n * vn * nrm2
+        # step off the wall by a round-off margin so the next test starts on the fluid side
+        off = 1e-9 * min(h[0], min(h[1], h[2]))
+        p[0], p[1], p[2] = hx - off * nrm0, hy - off * nrm1, hz - off * nrm2
+        q[0], q[1], q[2] = p[0] + rx, p[1] + ry, p[2] + rz
+    ci = min(max(int(np.floor((q[0] - lo[0]) / h[0])), 0), nx - 1)
+    cj = min(max(int(np.floor((q[1] - lo[1]) / h[1])), 0), ny - 1)
+    ck = min(max(int(np.floor((q[2] - lo[2]) / h[2])), 0), nz - 1)
+    if kappa[ci, cj, ck] <= 0.0:
+        # unresolved (e.g. more bounces than allowed): stay where the step started
         for d in range(3):
-            if box_kind[d, 0] == BOX_PERIODIC:
-                span = hi[d] - lo[d]
-                q[d] = lo[d] + (q[d] - lo[d]) % span
-            position[n, d] = q[d]
-    return n_left
+            q[d] = start[d]
+            velocity[n, d] = -e_n * velocity[n, d]
+    return False
 
 
 @njit(cache=True, error_model="numpy")
