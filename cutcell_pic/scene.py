@@ -20,6 +20,35 @@ from .particles import ParcelError, ParticlePhase, ParticleSettings, points_in_f
 from .stress import StressModel
 
 
+def grid_around(lo, hi, cell: float, on_planes=(False, False, False), offset: float = 0.3) -> Grid:
+    """A grid of cells of side ``cell`` around the box [lo, hi] (a vessel's bounds).
+
+    Along an axis with ``on_planes`` the box's two ends lie on grid planes, one covered layer
+    beyond each, and the grid is stretched by 1e-6 cells so that a flat end (an inlet or outlet
+    disc) lies just inside the fluid cells: a facet on a grid plane only up to round-off may
+    otherwise land in the covered layer, and a facet across a cell leaves slivers.  The ends
+    must then be a whole number of cells apart.  Along the other axes the ends lie ``offset``
+    cells inside the first and the last cell, so that no wall lies on a grid plane.
+    """
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    new_lo, new_hi, shape = lo.copy(), hi.copy(), []
+    for d in range(3):
+        span = (hi[d] - lo[d]) / cell
+        if on_planes[d]:
+            n = int(round(span))
+            if abs(span - n) > 1e-6:
+                raise BoundaryError(f"the ends along {'xyz'[d]} are {span:.6g} cells apart, not a whole number")
+            nudge = 1e-6 * cell
+            new_lo[d], new_hi[d] = lo[d] - cell - nudge, hi[d] + cell + nudge
+            shape.append(n + 2)
+        else:
+            n = int(np.ceil(span + 2 * offset - 1e-9))
+            new_lo[d] = lo[d] - offset * cell
+            new_hi[d] = new_lo[d] + n * cell
+            shape.append(n)
+    return Grid(tuple(new_lo), tuple(new_hi), tuple(shape))
+
+
 @dataclass(frozen=True)
 class Solids:
     """The initial bed: ``region`` ((lo, hi) box or a callable mask) filled to ``solids_fraction``
@@ -37,8 +66,17 @@ class Solids:
 
 @dataclass(frozen=True)
 class Scene:
-    """One case.  ``pressure_taps`` = two points whose cell pressures give the monitored pressure
-    drop (default: the mean of the lowest and of the highest fluid cell layer along gravity)."""
+    """One case.
+
+    ``pressure_taps`` = two points (low, high) for the monitored pressure drop: the pressure at a
+    tap is the fluid-volume-weighted mean over the fluid cells whose fluid centroid lies within
+    half a cell of the plane through the point normal to gravity (half a cell = ½ Σ_d |ĝ_d| h_d,
+    so on a grid aligned with gravity it is one cell layer).  Default: the lowest and the highest
+    fluid cell layer along gravity's main axis.  ``cross_section`` [m²] is the area that carries
+    the bed's weight, W/A (default: the lowest fluid layer's mean open section).
+    ``references`` holds the numbers the scene is judged against (name → value, with their
+    sources as strings); they are copied into summary.json.
+    """
 
     name: str
     grid: Grid
@@ -57,6 +95,8 @@ class Scene:
     output_interval: float = 0.1
     snapshots: int = 4
     pressure_taps: tuple | None = None
+    cross_section: float | None = None
+    references: dict = field(default_factory=dict)
     seed: int = 0
     description: str = ""
 
@@ -84,26 +124,46 @@ class Scene:
             raise ParcelError("seeded parcels outside the fluid")
         return cells, gas, MPPIC(gas, phase, parcels, parcel_cfl=self.parcel_cfl, seed=self.seed), parcels
 
-    def pressure_tap_cells(self, cells) -> tuple[np.ndarray, np.ndarray]:
-        """Masks of the cells averaged for the low and the high pressure of the monitored drop."""
-        fluid = cells.volume_fraction > 0
-        if self.pressure_taps is not None:
-            masks = []
-            for point in self.pressure_taps:
-                idx = np.clip(((np.asarray(point) - np.asarray(self.grid.lo)) / np.asarray(self.grid.spacing)).astype(int),
-                              0, np.asarray(self.grid.shape) - 1)
-                m = np.zeros(self.grid.shape, dtype=bool)
-                m[tuple(idx)] = True
-                masks.append(m & fluid)
-            return masks[0], masks[1]
+    def pressure_tap_weights(self, cells) -> tuple[np.ndarray, np.ndarray]:
+        """Weights (each summing to one) of the cell pressures averaged at the low and the high tap."""
+        g = np.asarray(self.gravity, dtype=float)
+        down = g / np.linalg.norm(g) if np.any(g) else np.array([1.0, 0.0, 0.0])  # as `_end_layers` orders them
+        taps = self.pressure_taps if self.pressure_taps is not None else self._end_layer_centres(cells)
+        half = 0.5 * float(np.abs(down) @ np.asarray(self.grid.spacing))
+        volume = cells.fluid_volume.ravel()
+        fluid = volume > 0
+        weights = []
+        for point in taps:
+            dist = np.zeros(volume.shape)
+            dist[fluid] = (cells.fluid_centroid.reshape(-1, 3)[fluid] - np.asarray(point, dtype=float)) @ down
+            w = np.where(fluid & (np.abs(dist) <= half), volume, 0.0)
+            if w.sum() <= 0:
+                raise BoundaryError(f"the pressure tap at {tuple(point)} lies in no fluid cell")
+            weights.append((w / w.sum()).reshape(cells.volume_fraction.shape))
+        return weights[0], weights[1]
+
+    def bed_cross_section(self, cells) -> float:
+        """The area [m²] that carries the bed's weight: ``cross_section``, or the lowest fluid layer's
+        fluid volume over its thickness (its open section where the layer is a prism)."""
+        if self.cross_section is not None:
+            return float(self.cross_section)
+        axis, low, _ = self._end_layers(cells)
+        return float(np.take(cells.fluid_volume, low, axis=axis).sum() / cells.grid.spacing[axis])
+
+    def _end_layers(self, cells):
+        """(axis of gravity, lowest and highest fluid layer index along it)."""
         axis = int(np.argmax(np.abs(self.gravity)))
+        fluid = cells.volume_fraction > 0
         layers = np.flatnonzero(np.any(fluid, axis=tuple(a for a in range(3) if a != axis)))
         low, high = (layers[0], layers[-1]) if self.gravity[axis] < 0 else (layers[-1], layers[0])
-        masks = []
+        return axis, int(low), int(high)
+
+    def _end_layer_centres(self, cells):
+        axis, low, high = self._end_layers(cells)
+        centre = 0.5 * (np.asarray(self.grid.lo) + np.asarray(self.grid.hi))
+        points = []
         for layer in (low, high):
-            m = np.zeros(self.grid.shape, dtype=bool)
-            sl = [slice(None)] * 3
-            sl[axis] = layer
-            m[tuple(sl)] = True
-            masks.append(m & fluid)
-        return masks[0], masks[1]
+            point = centre.copy()
+            point[axis] = self.grid.lo[axis] + (layer + 0.5) * self.grid.spacing[axis]
+            points.append(point)
+        return points

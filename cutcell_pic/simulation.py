@@ -3,7 +3,8 @@
 ``Simulation(scene, out_dir).run()`` writes into ``out_dir``:
 ``monitors.csv`` (one row per step: time, dt, pressure_drop, parcels, max_solids_fraction,
 wall_time, continuity_residual, solids_mass_out), ``summary.json`` (inputs, bed weight per area,
-time-averaged pressure drop over the second half, wall time, throughput, status), a VTK series
+time-averaged pressure drop and mean solids outflow rate [kg/s] over the second half, the
+scene's reference numbers, wall time, throughput, status), a VTK series
 (``series.pvd``), PNG snapshots, ``pressure_drop.png`` and ``checkpoint.npz`` (written
 atomically: a failed run keeps its last good one).  ``run(restart=path)`` continues a checkpoint
 exactly: the same steps, the same random numbers, the same results as an uninterrupted run.
@@ -41,7 +42,7 @@ class Simulation:
         self.progress = sys.stderr.isatty() if progress is None else progress
         self.cells, self.gas, self.mppic, self.parcels = scene.build()
         self.state = self.mppic.initial_state() if self.mppic else self.gas.initial_state()
-        self.tap_low, self.tap_high = scene.pressure_tap_cells(self.cells)
+        self.tap_low, self.tap_high = scene.pressure_tap_weights(self.cells)
         self.mass_out = 0.0
         self.next_output = 0.0
         self.output_index = 0
@@ -49,19 +50,15 @@ class Simulation:
 
     # ------------------------------------------------------------------ derived numbers
     def bed_weight_per_area(self) -> float | None:
-        """(Σ m_p)(1 − ρ_g/ρ_p) |g| / A, with A the open cross-section at the low pressure tap."""
+        """(Σ m_p)(1 − ρ_g/ρ_p) |g| / A, with A the scene's `Scene.bed_cross_section`."""
         if self.parcels is None or not len(self.parcels):
             return None
-        g = np.asarray(self.scene.gravity, dtype=float)
-        axis = int(np.argmax(np.abs(g)))
-        layer = int(np.flatnonzero(np.any(self.tap_low, axis=tuple(a for a in range(3) if a != axis)))[0])
-        area = float(np.take(self.cells.area_fraction[axis], layer, axis=axis).sum() * self.cells.grid.face_areas[axis])
         buoyant = self.parcels.mass * (1.0 - self.scene.gas.density / self.parcels.density)
-        return float(buoyant.sum() * np.linalg.norm(g) / area)
+        return float(buoyant.sum() * np.linalg.norm(self.scene.gravity) / self.scene.bed_cross_section(self.cells))
 
     def pressure_drop(self) -> float:
         p = self.state.p
-        return float(p[self.tap_low].mean() - p[self.tap_high].mean())
+        return float(np.sum(self.tap_low * p) - np.sum(self.tap_high * p))
 
     # ---------------------------------------------------------------------- the loop
     def run(self, t_end: float | None = None, restart: str | None = None) -> dict:
@@ -166,6 +163,10 @@ class Simulation:
         second_half = t >= 0.5 * t[-1] if len(t) else np.zeros(0, bool)
         dp_avg = float(np.average(rows["pressure_drop"][second_half], weights=rows["dt"][second_half])) \
             if second_half.any() else None
+        # mean solids outflow over the second half: the last row before it starts the interval
+        start = max(int(np.argmax(second_half)) - 1, 0) if second_half.any() else 0
+        span = t[-1] - t[start] if len(t) else 0.0
+        outflow = float((rows["solids_mass_out"][-1] - rows["solids_mass_out"][start]) / span) if span > 0 else None
         weight = self.bed_weight_per_area()
         wall = self.wall_before
         steps = self.state.n_steps - steps0
@@ -182,7 +183,8 @@ class Simulation:
             "parcels": len(self.parcels) if self.parcels is not None else 0,
             "bed_weight_per_area": weight, "time_averaged_pressure_drop": dp_avg,
             "pressure_drop_over_bed_weight": (dp_avg / weight) if (weight and dp_avg is not None) else None,
-            "solids_mass_out": self.mass_out,
+            "solids_mass_out": self.mass_out, "solids_outflow_rate": outflow,
+            "references": dict(s.references),
             "parcel_steps_per_second": parcel_steps / wall if wall > 0 else None,
             "cell_steps_per_second": steps * s.grid.n_cells / wall if wall > 0 else None,
         }

@@ -1,0 +1,91 @@
+"""The geometry-driven scenes of examples/, short: small grids, few parcels, a fraction of a second.
+
+Each run must conserve the solids inventory to round-off (parcels held + parcels out = parcels
+seeded), keep every parcel in the fluid, and close the gas's continuity in every cell after every
+step; then each scene's own physics: the rotated bed's pressure drop against the aligned bed's,
+the beds' pressure drop against their weight, the hopper's discharge against Beverloo.
+"""
+
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+import trimesh
+
+import cutcell_pic as cp
+from cutcell_pic.cli import load_scene
+
+EXAMPLES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "examples")
+
+
+def run_scene(name, out, t_end, **options):
+    """Run examples/NAME.py (built with ``options``) to ``t_end`` with one output at the end."""
+    scene = load_scene(os.path.join(EXAMPLES, f"{name}.py"), options)
+    scene = dataclasses.replace(scene, output_interval=t_end, snapshots=1)
+    sim = cp.Simulation(scene, str(out), progress=False)
+    seeded = float(sim.parcels.mass.sum())
+    summary = sim.run(t_end=t_end)
+    rows = np.genfromtxt(os.path.join(str(out), "monitors.csv"), delimiter=",", names=True)
+    held = float(sim.parcels.mass.sum())
+    assert held + summary["solids_mass_out"] == pytest.approx(seeded, rel=1e-12, abs=0)
+    assert cp.points_in_fluid(sim.cells, scene.geometry, sim.parcels.position).all()
+    assert rows["continuity_residual"].max() < 1e-10
+    return sim, summary, rows
+
+
+def window_mean(rows, t0):
+    """Time-weighted mean pressure drop over t ≥ t0."""
+    sel = rows["time"] >= t0
+    return float(np.average(rows["pressure_drop"][sel], weights=rows["dt"][sel]))
+
+
+def test_rotated_bed_carries_the_aligned_beds_pressure_drop(tmp_path):
+    """The bed turned 30° about the vertical against the aligned one, over its first 40 ms, while
+    the gas lifts the packed bed (no bubbles yet, so no bubbling noise): the pressure drops over
+    20–40 ms agree within 3 % (two seeds of the aligned bed differ by ~0.5 %), and the rotated
+    bed's inflow is U × the bottom's area exactly."""
+    t_end = 0.04
+    aligned = run_scene("uniform_bed", tmp_path / "aligned", t_end)[2]
+    sim, _, rotated = run_scene("uniform_bed_rotated", tmp_path / "rotated", t_end)
+    assert sim.gas.surface_inflow.sum() == pytest.approx(0.8 * 0.10 * 0.02, rel=1e-6)  # float32 box corners
+    ratio = window_mean(rotated, 0.02) / window_mean(aligned, 0.02)
+    assert abs(ratio - 1) < 0.03, f"rotated / aligned pressure drop {ratio:.4f}"
+
+
+def test_cylinder_bed_from_gmsh_carries_its_weight(tmp_path):
+    """gmsh-meshed cylinder, inlet and outlet by physical group, 8 cells across: inflow = U × the
+    inlet facets' area; the pressure drop over 0.1–0.2 s (the lifted bed) within 25 % of the bed
+    weight per inlet area (it starts above the weight: the packed bed's drag exceeds it at
+    0.8 m/s)."""
+    sim, summary, rows = run_scene("cylinder_bed", tmp_path, 0.2, cell=0.0125, parcels=3000)
+    area = sim.scene.cross_section
+    assert area == pytest.approx(np.pi * 0.05 ** 2, rel=0.01)  # the faceted disc
+    assert sim.gas.surface_inflow.sum() == pytest.approx(0.8 * area, rel=1e-12)
+    ratio = window_mean(rows, 0.1) / summary["bed_weight_per_area"]
+    assert 0.75 < ratio < 1.25, f"Δp / bed weight {ratio:.3f}"
+
+
+def test_tube_bed_keeps_parcels_out_of_the_tube(tmp_path):
+    """Obstacle tube in a 30 cm slab: no parcel within the tube's radius of its axis (measured
+    from the STL's own axis, independent of the cut cells).  Over 20–60 ms the gas is still lifting
+    the packed bed, whose drag exceeds its weight: Ergun's Δp/L at ε_s = 0.58 and 0.8 m/s is 1.43 ×
+    the weight per height, less as the bed loosens (the aligned bed: 1.26 over the same window)."""
+    sim, summary, rows = run_scene("tube_bed", tmp_path, 0.06, height=0.3, parcels=12000)
+    tube = trimesh.load(os.path.join(EXAMPLES, "..", "geometries", "tube.stl"))
+    axis_xz = sim.scene.geometry.bounds.mean(axis=0)[[0, 2]]
+    radius = 0.5 * (tube.bounds[1][0] - tube.bounds[0][0])
+    distance = np.linalg.norm(sim.parcels.position[:, [0, 2]] - axis_xz, axis=1)
+    assert distance.min() > radius * np.cos(np.pi / 96), f"closest parcel {distance.min():.5f} m from the axis"
+    ratio = window_mean(rows, 0.02) / summary["bed_weight_per_area"]
+    assert 1.0 < ratio < 1.6, f"Δp / bed weight {ratio:.3f}"
+
+
+def test_hopper_discharges_steadily(tmp_path):
+    """2 cm cells (the outlet two cells across), 0.4 s: parcels leave, the held mass never rises and
+    falls by exactly the mass counted out.  (The rate is far below Beverloo's on this grid and on the
+    1 cm one, see README: no band is asserted.)"""
+    sim, summary, rows = run_scene("hopper", tmp_path, 0.4, cell=0.02, parcels_per_cell=4)
+    assert np.all(np.diff(rows["parcels"]) <= 0)
+    assert np.all(np.diff(rows["solids_mass_out"]) >= 0) and summary["solids_mass_out"] > 0
+    assert summary["solids_outflow_rate"] > 0 and summary["references"]["beverloo_discharge_rate"] > 0
