@@ -287,7 +287,7 @@ def plot_cylinder(path, rows, histories):
 
 
 # ------------------------------------------------------------------------------ (b) throughput
-def box_case(n, merge=True):
+def box_case(n, merge=True, pressure_solver="auto"):
     import trimesh
 
     import cutcell_pic as cp
@@ -301,7 +301,8 @@ def box_case(n, merge=True):
         geom = cp.surface_geometry(vessel.vertices, vessel.faces, fluid="inside", name="vessel")
     cells = cp.cut_cells(grid, geom)
     return cp.GasSolver(cells, geom, cp.GasProperties(density=1.0, viscosity=1e-3),
-                        boundaries=[cp.Inflow("x-", 1.0), cp.PressureOutlet("x+", 0.0)], merge_small_cells=merge)
+                        boundaries=[cp.Inflow("x-", 1.0), cp.PressureOutlet("x+", 0.0)], merge_small_cells=merge,
+                        **({} if pressure_solver == "auto" else dict(pressure_solver=pressure_solver)))
 
 
 def mppic_fields(solver, t):
@@ -332,7 +333,8 @@ def throughput_case(n, variant, steps):
     _reset_peak_rss()  # ru_maxrss would start at the parent's peak (inherited through fork)
     rss0 = _proc_status_mb("VmRSS")
     t0 = time.perf_counter()
-    solver = box_case(n)
+    solver = box_case(n, pressure_solver="direct" if variant == "mppic-direct" else "auto")
+    variant = variant.split("-")[0]
     setup_s = time.perf_counter() - t0
     eps0 = mppic_fields(solver, 0.0)[0] if variant == "mppic" else None
     state = solver.initial_state(velocity=(1.0, 0.0, 0.0), eps_g=eps0)
@@ -349,6 +351,7 @@ def throughput_case(n, variant, steps):
         info = solver.step(state, dt, **kwargs)
         print(f"STEP {k + 1}", flush=True)
         factors = {name: id(f[1]) for name, f in solver._factors.items()}  # new LU objects = refactorised
+        factors.update({("amg", name): id(h[0]) for name, h in solver._hierarchies.items() if h})  # rebuilt AMG
         refactored = sum(1 for name, i in factors.items() if seen.get(name) != i)
         seen.update(factors)
         records.append(dict(refactored=refactored, wall=time.perf_counter() - t1, cpu=time.process_time() - c0,
@@ -357,7 +360,7 @@ def throughput_case(n, variant, steps):
     lu_nnz = int(sum(f[1].L.nnz + f[1].U.nnz for f in solver._factors.values()))
     first, rest = records[0], records[1:] or records[:1]
     mean = {k: float(np.mean([r[k] for r in rest])) for k in rest[0]}
-    return dict(cells=solver.grid.n_cells, steps=steps, setup_s=setup_s, first_step_s=first["wall"],
+    return dict(cells=solver.grid.n_cells, steps=steps, pressure_solver=solver.pressure_solver, setup_s=setup_s, first_step_s=first["wall"],
                 step_s=mean["wall"], step_cpu_s=mean["cpu"], momentum_s=mean["momentum"], assembly_s=mean["assembly"],
                 solve_s=mean["solve"], other_s=mean["wall"] - mean["momentum"] - mean["assembly"] - mean["solve"],
                 cell_steps_per_s=solver.grid.n_cells / mean["wall"], max_residual=max(r["residual"] for r in records),
@@ -454,11 +457,17 @@ def fit_exponent(cells, seconds):
     return float(a), float(np.exp(b))
 
 
+# constant ε_g (factorised once) and MPPIC-like changing ε_g, β with the default pressure solver
+# (AMG above GasSolver.AMG_THRESHOLD unknowns), and MPPIC with the direct (stale-LU CG) solver forced
+VARIANTS = ("constant", "mppic", "mppic-direct")
+
+
 def bench_throughput(sizes, try_sizes, out, meta, limit_s):
     rows = []
-    steps_for = {"constant": 5, "mppic": 8}
-    for variant in ("constant", "mppic"):
-        for n in list(sizes) + list(try_sizes):
+    steps_for = {"constant": 5, "mppic": 8, "mppic-direct": 8}
+    for variant in VARIANTS:
+        # the direct solver's 3-D LU fill grows as N^{4/3}: beyond 40^3 it only shows what AMG avoids
+        for n in (list(sizes) + list(try_sizes) if variant != "mppic-direct" else [n for n in sizes if n <= 40]):
             done = [r for r in rows if r["variant"] == variant and r["status"] == "ok"]
             predicted = _predict(done, n)
             row = dict(variant=variant, n=n, cells=n ** 3, predicted_first_step_s=predicted["first"],
@@ -466,7 +475,7 @@ def bench_throughput(sizes, try_sizes, out, meta, limit_s):
             mem_mb = _total_memory_bytes() / 2 ** 20
             failed_first = [r for r in rows if r["variant"] == "constant" and r["n"] == n and r["status"] == "failed"
                             and "STEP 1" not in r.get("stdout_tail", "")]
-            if variant == "mppic" and failed_first:
+            if variant.startswith("mppic") and failed_first:
                 row.update(status="skipped", reason="its first step (the same factorisations) failed in the constant "
                                                     "variant (" + failed_first[0]["reason"].split(":")[0] + ")")
             elif n in try_sizes and any(r["variant"] == variant and r["status"] != "ok" and r["n"] < n for r in rows):
@@ -474,7 +483,7 @@ def bench_throughput(sizes, try_sizes, out, meta, limit_s):
                                                     f"ran) peak {predicted['rss'] / 1024:.0f} GB vs "
                                                     f"{mem_mb / 1024:.0f} GB RAM, first step {predicted['first']:.3g} s")
             else:
-                steps = steps_for[variant] if n <= 32 else (5 if variant == "mppic" else 3)
+                steps = steps_for[variant] if n <= 32 else (3 if variant == "constant" else 5)
                 print(f"  {variant} {n}^3: running (limit {limit_s:.0f} s; predicted first step "
                       f"{predicted['first']:.0f} s, peak {predicted['rss']:.0f} MB)", flush=True)
                 row.update(run_case_subprocess(n, variant, steps, limit_s))
@@ -488,7 +497,7 @@ def bench_throughput(sizes, try_sizes, out, meta, limit_s):
             else:
                 print(f"  {variant} {n}^3: {row['status']}: {row['reason']}", flush=True)
     fits = {}
-    for variant in ("constant", "mppic"):
+    for variant in VARIANTS:
         ok = [r for r in rows if r["variant"] == variant and r["status"] == "ok"]
         cells = [r["cells"] for r in ok]
         fits[variant] = dict(step=fit_exponent(cells, [r["step_s"] for r in ok]),
@@ -530,8 +539,8 @@ def plot_throughput(path, rows, fits):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.4))
-    colours = {"constant": "C0", "mppic": "C3"}
-    for variant in ("constant", "mppic"):
+    colours = {"constant": "C0", "mppic": "C3", "mppic-direct": "C2"}
+    for variant in VARIANTS:
         ok = [r for r in rows if r["variant"] == variant and r["status"] == "ok"]
         if not ok:
             continue

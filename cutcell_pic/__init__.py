@@ -6,7 +6,8 @@ Imports flow one way: geometry → grid → cut cells (→ gas, parcels → coup
 from .errors import CutCellPicError, GeometryError, GridError
 from .geometry import Geometry, Part, combine, empty_geometry, load_geometry, surface_geometry
 from .grid import Grid
-from .cutcell import COVERED, CUT, REGULAR, CutCells, cut_cells, merge_small_cells, staircase_cells
+from .cutcell import (COVERED, CUT, REGULAR, CutCells, cut_cells, merge_small_cells, staircase_cells,
+                      staircase_geometry)
 from .boundary import (BoundaryError, Inflow, PressureOutlet, SurfaceInflow, SurfaceOutlet, Wall,
                        select_facets)
 from .gas import GasProperties, GasSolver, GasState, SolverError
@@ -22,7 +23,7 @@ __version__ = "0.1.0"
 __all__ = [
     "CutCellPicError", "GeometryError", "GridError",
     "Geometry", "Part", "combine", "empty_geometry", "load_geometry", "surface_geometry",
-    "Grid", "CutCells", "cut_cells", "merge_small_cells", "staircase_cells", "COVERED", "CUT", "REGULAR",
+    "Grid", "CutCells", "cut_cells", "merge_small_cells", "staircase_cells", "staircase_geometry", "COVERED", "CUT", "REGULAR",
     "BoundaryError", "Wall", "Inflow", "PressureOutlet", "SurfaceInflow", "SurfaceOutlet", "select_facets",
     "GasProperties", "GasSolver", "GasState", "SolverError",
     "DRAG_LAWS", "terminal_velocity", "STRESS_MODELS", "StressModel",

@@ -38,15 +38,20 @@ class Wall:
 
 @dataclass(frozen=True)
 class Inflow:
-    """Gas inflow through a box face patch at superficial velocity ``velocity`` [m/s] into the domain.
+    """Gas inflow through a box face patch at superficial velocity ``velocity`` [m/s] into the domain,
+    or at a gas mass flow ``mass_flow`` [kg/s] (uniform velocity ṁ / (ρ_g × the patch's open area)).
 
     ``velocity`` is a number or a function of the face points (N, 3) returning (N,) values
     (e.g. a parabolic profile).
     """
 
     face: str
-    velocity: float | Callable
+    velocity: float | Callable | None = None
     region: tuple | None = None
+    mass_flow: float | None = None
+
+    def __post_init__(self):
+        _one_of_velocity_and_mass_flow(self)
 
 
 @dataclass(frozen=True)
@@ -60,10 +65,21 @@ class PressureOutlet:
 
 @dataclass(frozen=True)
 class SurfaceInflow:
-    """Gas inflow through facets of the geometry (a boolean mask or a tag name) at superficial velocity [m/s]."""
+    """Gas inflow through facets of the geometry (a boolean mask or a tag name) at superficial
+    velocity [m/s], or at a gas mass flow ``mass_flow`` [kg/s] over the facets' area inside the grid."""
 
     facets: object
-    velocity: float
+    velocity: float | None = None
+    mass_flow: float | None = None
+
+    def __post_init__(self):
+        _one_of_velocity_and_mass_flow(self)
+
+
+def _one_of_velocity_and_mass_flow(patch):
+    if (patch.velocity is None) == (patch.mass_flow is None):
+        raise BoundaryError(f"{type(patch).__name__}: give either velocity [m/s] or mass_flow [kg/s], not "
+                            f"{'both' if patch.mass_flow is not None else 'neither'}")
 
 
 @dataclass(frozen=True)

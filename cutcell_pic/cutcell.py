@@ -25,7 +25,7 @@ from numba import njit
 from ._clip import clip_surface, count_wall_sheets
 from .raycast import indicator_on_lines, line_crossings
 from .errors import GeometryError, GridError
-from .geometry import Geometry, format_vector
+from .geometry import Geometry, Part, format_vector
 from .grid import Grid
 
 log = logging.getLogger(__name__)
@@ -334,6 +334,71 @@ def fluid_indicator_at_centers(grid: Grid, geom: Geometry) -> np.ndarray:
     xc, yc, zc = (grid.cell_centers(d) for d in range(3))
     ptr, pos, sgn = line_crossings(geom.triangles, geom.normals, 2, xc, yc)
     return indicator_on_lines(ptr, pos, sgn, zc, geom.fluid_at_infinity).reshape(grid.shape)
+
+
+def staircase_geometry(grid: Grid, geom: Geometry) -> tuple[Geometry, np.ndarray]:
+    """The staircase surface of ``geom`` on ``grid``: the cell faces between the cells whose centre
+    is in the fluid and those whose centre is not (and the box-plane faces of the latter), two
+    triangles each, normals out of the fluid.  Cut by `cut_cells` it gives fractions of exactly
+    0 or 1 (those of `staircase_cells`) together with the facet lists the parcels bounce off, so a
+    whole scene can run on the staircase.
+
+    Returns (geometry, parent): ``parent[f]`` is the original facet each staircase facet stands
+    for — among the 8 nearest by centroid, the one whose plane passes closest to it, preferring
+    the same orientation — which carries over the facet tags and maps facet masks (inlets, outlets).
+    """
+    from scipy.spatial import cKDTree
+
+    solid = np.pad(fluid_indicator_at_centers(grid, geom) <= 0.5, 1)  # outside the box counts as fluid
+    if not solid.any():
+        raise GridError(f"no cell centre of {grid} lies outside the fluid: the staircase has no wall")
+    shape = np.asarray(grid.shape)
+    node_id = lambda i, j, k: (i * (shape[1] + 1) + j) * (shape[2] + 1) + k  # noqa: E731
+    corners, normals = [], []
+    for d in range(3):
+        t1, t2 = (d + 1) % 3, (d + 2) % 3
+        lo_cell = np.take(solid, np.arange(0, shape[d] + 1), axis=d)
+        hi_cell = np.take(solid, np.arange(1, shape[d] + 2), axis=d)
+        inner = tuple(slice(1, -1) if e != d else slice(None) for e in range(3))
+        lo_cell, hi_cell = lo_cell[inner], hi_cell[inner]
+        for solid_side, sign in ((hi_cell & ~lo_cell, 1.0), (lo_cell & ~hi_cell, -1.0)):
+            idx = np.argwhere(solid_side)  # (plane index along d, tangential cell indices), in axis order
+            quad = []
+            for o1, o2 in ((0, 0), (1, 0), (1, 1), (0, 1)):  # counter-clockwise about +e_d
+                n = idx.copy()
+                n[:, t1] += o1
+                n[:, t2] += o2
+                quad.append(node_id(n[:, 0], n[:, 1], n[:, 2]))
+            quad = np.stack(quad, axis=1)
+            if sign < 0:  # the solid cell is below the face: the normal (into it) is −e_d
+                quad = quad[:, ::-1]
+            corners += [quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]]
+            normal = np.zeros((2 * len(idx), 3))
+            normal[:, d] = sign
+            normals.append(normal)
+    faces = np.concatenate(corners)
+    used, facet_vertices = np.unique(faces, return_inverse=True)
+    facet_vertices = facet_vertices.reshape(-1, 3).astype(np.int64)
+    k = used % (shape[2] + 1)
+    j = (used // (shape[2] + 1)) % (shape[1] + 1)
+    i = used // ((shape[1] + 1) * (shape[2] + 1))
+    h = np.asarray(grid.spacing)
+    # the grid's own plane coordinates, bit for bit: a facet must lie exactly on its plane
+    points = np.stack([grid.node_coordinates(a)[n] for a, n in enumerate((i, j, k))], axis=1)
+    triangles = np.ascontiguousarray(points[facet_vertices])
+    normals = np.ascontiguousarray(np.concatenate(normals))
+    centroid = triangles.mean(axis=1)
+    original = geom.triangles.mean(axis=1)
+    n_near = min(8, geom.n_facets)
+    _, near = cKDTree(original).query(centroid, k=n_near)
+    near = near.reshape(len(centroid), n_near)
+    offset = centroid[:, None, :] - original[near]
+    score = (np.abs(np.einsum("fkc,fkc->fk", offset, geom.normals[near])) + 0.25 * np.linalg.norm(offset, axis=2)
+             + np.where(np.einsum("fc,fkc->fk", normals, geom.normals[near]) < 0, float(h.max()), 0.0))
+    parent = near[np.arange(len(centroid)), np.argmin(score, axis=1)]
+    stair = Geometry(triangles, normals, facet_vertices, geom.facet_tag[parent].astype(np.int32), geom.tag_names,
+                     (Part("staircase", "outside", slice(0, len(triangles))),), 1.0)
+    return stair, parent
 
 
 def staircase_cells(grid: Grid, geom: Geometry) -> CutCells:

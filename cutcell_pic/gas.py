@@ -17,7 +17,7 @@ convective time step and the corrected field satisfies discrete continuity to ro
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -25,7 +25,7 @@ import scipy.sparse.linalg as spla
 
 from . import _gas_kernels as K
 from .boundary import (INFLOW, OUTFLOW, WALL_SLIP, BoundaryError, Inflow, PressureOutlet, SurfaceInflow,
-                       SurfaceOutlet, Wall, box_face_patches, resolve_facets)
+                       SurfaceOutlet, Wall, box_face_patches, face_axis_side, resolve_facets)
 from .cutcell import CutCells
 from .errors import CutCellPicError
 from .geometry import Geometry
@@ -75,17 +75,27 @@ class GasSolver:
         (SurfaceInflow, SurfaceOutlet); unnamed box faces are no-slip walls
     periodic : axes ("x", "y", "z") that wrap around (the geometry must be periodic too)
     embedded_wall : "no-slip" or "free-slip" for the gas on the geometry's surface
+    pressure_solver : "direct" (sparse LU, then CG preconditioned by the last LU while it works),
+        "amg" (CG preconditioned by a smoothed-aggregation multigrid V-cycle, pyamg: O(N) per
+        solve, where LU fill grows as N^{4/3} and its factorization as N^2), or "auto": direct
+        below `AMG_THRESHOLD` pressure unknowns, amg above
     merge_small_cells : solve one pressure per merged small-cell group (see `merge_small_cells`).
         Off by default: the MAC projection divides by no cell volume, so small cells need no
         merging here, and a shared group pressure makes drag-dominated (packed-bed) flow first-order
         wrong at walls (tests/test_gas_packed_bed.py); the parcels' deposition uses the merge.
     """
 
+    # pressure unknowns: at 24^3 cells AMG is 5x faster per MPPIC step than the stale-LU CG, on the
+    # 20 x 100 x 4 uniform bed (8000) 16 ms slower (a slab's LU fill stays small); bench_gas.py --part throughput
+    AMG_THRESHOLD = 10_000
+
     def __init__(self, cells: CutCells, geom: Geometry, properties: GasProperties = GasProperties(),
                  gravity=(0.0, 0.0, 0.0), boundaries=(), periodic=(), embedded_wall: str = "no-slip",
-                 merge_small_cells: bool = False):
+                 merge_small_cells: bool = False, pressure_solver: str = "auto"):
         if embedded_wall not in ("no-slip", "free-slip"):
             raise BoundaryError(f"embedded_wall must be 'no-slip' or 'free-slip', not {embedded_wall!r}")
+        if pressure_solver not in ("auto", "direct", "amg"):
+            raise SolverError(f"pressure_solver must be 'auto', 'direct' or 'amg', not {pressure_solver!r}")
         self.cells = cells
         self.geom = geom
         self.grid = grid = cells.grid
@@ -94,6 +104,7 @@ class GasSolver:
         self.gravity = np.asarray(gravity, dtype=float)
         self.slip_walls = embedded_wall == "free-slip"
         self.periodic = np.array(["xyz"[d] in periodic for d in range(3)])
+        boundaries = [self._velocity_patch(b) for b in boundaries]
         box_patches = [b for b in boundaries if isinstance(b, (Wall, Inflow, PressureOutlet))]
         surface_patches = [b for b in boundaries if isinstance(b, (SurfaceInflow, SurfaceOutlet))]
         for d in range(3):
@@ -108,9 +119,31 @@ class GasSolver:
         self._setup_pressure_unknowns(merge_small_cells)
         self._setup_surface(surface_patches)
         self._check_mass_balance_possible()
+        self.pressure_solver = pressure_solver
+        if pressure_solver == "auto":
+            self.pressure_solver = "amg" if self.n_unknowns >= self.AMG_THRESHOLD else "direct"
         self._factors = {}
+        self._hierarchies = {}
 
     # ----------------------------------------------------------------------------- setup
+    def _velocity_patch(self, patch):
+        """An inflow given by its gas mass flow ṁ [kg/s] as the uniform superficial velocity
+        ṁ / (ρ_g A) over its open area A (box face: open face areas × the region's cover; surface:
+        the selected facets' area inside the grid); other patches pass unchanged."""
+        if not isinstance(patch, (Inflow, SurfaceInflow)) or patch.mass_flow is None:
+            return patch
+        if isinstance(patch, Inflow):
+            axis, side = face_axis_side(patch.face)
+            cover = box_face_patches(self.grid, [replace(patch, velocity=1.0, mass_flow=None)])[1][(axis, side)]
+            aperture = np.take(self.cells.area_fraction[axis], 0 if side == 0 else -1, axis=axis)
+            area = float(np.sum(cover * aperture)) * float(self.grid.face_areas[axis])
+        else:
+            mask = resolve_facets(self.geom, patch.facets)
+            area = float(self.cells.facet_area[mask[self.cells.facet_index]].sum())
+        if area <= 0.0:
+            raise BoundaryError(f"{type(patch).__name__} with mass_flow {patch.mass_flow} kg/s selects no open face")
+        return replace(patch, velocity=patch.mass_flow / (self.rho * area), mass_flow=None)
+
     def _setup_faces(self):
         grid, cells = self.grid, self.cells
         shape = grid.shape
@@ -559,7 +592,13 @@ class GasSolver:
             rhs[idx] = 0.0
         matrix = sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
         t1 = time.perf_counter()
-        x = self._solve_spd("pressure", matrix, rhs)
+        if self.pressure_solver == "amg":
+            # converged to 1e-14 of the face fluxes (continuity is judged against them), or to 1e-13 of |rhs|
+            flux = np.sqrt(sum(np.sum((self.aperture[d] * self.face_areas[d] * eps_f[d] * u_star[d]) ** 2)
+                               for d in range(3)))
+            x = self._solve_amg("pressure", matrix, rhs, atol=1e-14 * flux)
+        else:
+            x = self._solve_spd("pressure", matrix, rhs)
         t2 = time.perf_counter()
         dp = np.where(self.unknown >= 0, x[np.maximum(self.unknown, 0)], 0.0)
         return dp, {"assembly_seconds": t1 - t0, "solve_seconds": t2 - t1}
@@ -580,9 +619,38 @@ class GasSolver:
                 return x
         return self._factor(name, matrix).solve(rhs)
 
+    def _solve_amg(self, name, matrix, rhs, atol=0.0):
+        """Solve a symmetric positive definite system by conjugate gradients preconditioned by a
+        smoothed-aggregation AMG V-cycle (pyamg; Vaněk, Mandel & Brezina 1996), to 1e-13 of |rhs|
+        or to ``atol``.
+
+        The hierarchy is built once and kept while CG still converges within twice the
+        iterations it took when built (ε_g and β change little per step); then it is rebuilt."""
+        import pyamg
+
+        csr = matrix.tocsr()
+        for rebuilt in (False, True):
+            cached = None if rebuilt else self._hierarchies.get(name)
+            if cached is None or cached[0].levels[0].A.shape != csr.shape:
+                cached = [pyamg.smoothed_aggregation_solver(csr, symmetry="symmetric", max_coarse=500), None]
+            count = [0]
+
+            def tick(_x):
+                count[0] += 1
+
+            x, info = spla.cg(csr, rhs, rtol=1e-13, atol=atol, maxiter=300, M=cached[0].aspreconditioner(), callback=tick)
+            if info == 0:
+                if cached[1] is None:
+                    cached[1] = count[0]
+                keep = count[0] <= 2 * cached[1] + 8
+                self._hierarchies[name] = cached if keep else None
+                return x
+        raise SolverError(f"{name} solve: AMG-preconditioned CG did not converge in 300 iterations")
+
     def reset_factorizations(self) -> None:
-        """Forget the cached LU factors (results then do not depend on the history of the run)."""
+        """Forget the cached LU factors and AMG hierarchies (results then do not depend on the history of the run)."""
         self._factors = {}
+        self._hierarchies = {}
 
     def _factor(self, name, matrix):
         """Sparse LU of ``matrix``, reused while the matrix is unchanged (constant ε_g, β and Δt)."""

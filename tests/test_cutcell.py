@@ -292,3 +292,24 @@ def _translation(v):
     m = np.eye(4)
     m[:3, 3] = v
     return m
+
+
+@pytest.mark.parametrize("fluid", ["inside", "outside"])
+def test_staircase_geometry_cuts_into_the_staircase_cells(fluid):
+    """The staircase surface (cell faces between centre-in and centre-out cells), cut like any
+    surface, gives exactly the fractions of `staircase_cells` (0 or 1, the same open faces) and
+    the same wall areas; every facet lies on a grid plane, and its tag is an original facet's."""
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    mesh.apply_transform(random_rigid(np.random.default_rng(7), 0.03))
+    geom = cp.surface_geometry(mesh.vertices, mesh.faces, fluid=fluid)
+    grid = cp.Grid((-0.43, -0.41, -0.37), (0.39, 0.45, 0.42), (17, 19, 15))
+    stair, parent = cp.staircase_geometry(grid, geom)
+    exact = cp.cut_cells(grid, stair)
+    reference = cp.staircase_cells(grid, geom)
+    assert np.array_equal(exact.volume_fraction, reference.volume_fraction)
+    for d in range(3):
+        assert np.array_equal(exact.area_fraction[d], reference.area_fraction[d])
+    assert np.allclose(exact.wall_area, reference.wall_area, rtol=1e-13, atol=0)
+    on_plane = [np.isin(stair.triangles[:, :, d], grid.node_coordinates(d)).all(axis=1) for d in range(3)]
+    assert np.all(on_plane[0] | on_plane[1] | on_plane[2])
+    assert parent.shape == (stair.n_facets,) and np.array_equal(stair.facet_tag, geom.facet_tag[parent])

@@ -89,12 +89,47 @@ def test_unknown_box_face(obstacle, patch):
         cp.GasSolver(cells, geom, PROPS, boundaries=[patch])
 
 
+def test_unknown_pressure_solver(obstacle):
+    geom, cells = obstacle
+    with pytest.raises(cp.SolverError, match=r"pressure_solver must be 'auto', 'direct' or 'amg', not 'gmres'"):
+        cp.GasSolver(cells, geom, PROPS, boundaries=[cp.PressureOutlet("x+", 0.0)], pressure_solver="gmres")
+
+
 def test_unknown_facet_tag_lists_the_tags(pipe):
     geom, _ = pipe
     with pytest.raises(cp.BoundaryError, match=r"no facet tag 'inflow'.*\['inlet', 'outlet', 'wall'\]"):
         cp.select_facets(geom, tag="inflow")
     with pytest.raises(cp.BoundaryError, match=r"'inflow'.*'inlet'"):
         pipe_solver(pipe, boundaries=[cp.SurfaceInflow("inflow", 0.01), cp.SurfaceOutlet("outlet")])
+
+
+@pytest.mark.parametrize("region", [None, ((0.0, -0.0255), (0.03, -0.0195))])  # whole face; a strip 1.2 cells wide
+def test_box_inflow_by_mass_flow(obstacle, region):
+    """Inflow(mass_flow=ṁ) on the x- face the sphere partly closes: the gas entering is ṁ / ρ_g to
+    round-off (the velocity is spread over the open face area only) and leaves at x+ at that rate."""
+    geom, cells = obstacle
+    mass_flow = 2e-4  # kg/s
+    solver = cp.GasSolver(cells, geom, PROPS, boundaries=[cp.Inflow("x-", region=region, mass_flow=mass_flow),
+                                                          cp.PressureOutlet("x+", 0.0)])
+    state = solver.initial_state()
+    for _ in range(3):
+        solver.step(state, 1e-3)
+    assert solver.flow_rate(state, 0, 0) == pytest.approx(mass_flow / PROPS.density, rel=1e-12)
+    assert solver.flow_rate(state, 0, cells.grid.shape[0]) == pytest.approx(mass_flow / PROPS.density, rel=1e-10)
+
+
+def test_surface_inflow_by_mass_flow(pipe):
+    """SurfaceInflow(mass_flow=ṁ) on the pipe's inlet disc: the volume flow entering is ṁ / ρ_g."""
+    mass_flow = 3e-5
+    solver = pipe_solver(pipe, boundaries=[cp.SurfaceInflow("inlet", mass_flow=mass_flow), cp.SurfaceOutlet("outlet")])
+    assert solver.surface_inflow.sum() == pytest.approx(mass_flow / PROPS.density, rel=1e-12)
+
+
+@pytest.mark.parametrize("make", [lambda: cp.Inflow("x-"), lambda: cp.Inflow("x-", 1.0, mass_flow=1.0),
+                                  lambda: cp.SurfaceInflow("inlet"), lambda: cp.SurfaceInflow("inlet", 1.0, 1.0)])
+def test_inflow_needs_velocity_or_mass_flow(make):
+    with pytest.raises(cp.BoundaryError, match=r"give either velocity \[m/s\] or mass_flow \[kg/s\], not (both|neither)"):
+        make()
 
 
 def test_embedded_wall_option(pipe):

@@ -103,14 +103,14 @@ def tilted_grid(geom, n_across):
     return cp.Grid(tuple(lo), tuple(lo + h * np.array(shape)), shape)
 
 
-def tilted_bed(geom, n_across, merge, u_sup=0.1, d_p=1e-3):
+def tilted_bed(geom, n_across, merge, u_sup=0.1, d_p=1e-3, pressure_solver="auto"):
     grid = tilted_grid(geom, n_across)
     cells = cp.cut_cells(grid, geom)
     bottom = cp.select_facets(geom, plane=(-0.5 * L * AXIS, AXIS))
     top = cp.select_facets(geom, plane=(0.5 * L * AXIS, AXIS))
     solver = cp.GasSolver(cells, geom, cp.GasProperties(density=RHO, viscosity=MU),
                           boundaries=[cp.SurfaceInflow(bottom, velocity=u_sup), cp.SurfaceOutlet(top, pressure=0.0)],
-                          embedded_wall="free-slip", merge_small_cells=merge)
+                          embedded_wall="free-slip", merge_small_cells=merge, pressure_solver=pressure_solver)
     state = run_bed(solver, u_sup, d_p, n_steps=25)
     return solver, state, u_sup * geom.facet_areas[bottom].sum()
 
@@ -137,6 +137,21 @@ def test_tilted_bed_matches_ergun(tilted_column):
     assert solver.surface_inflow.sum() == pytest.approx(q, rel=1e-12)
     out = np.sum(solver.outlet_area * EPS * state.outlet_velocity)
     assert out == pytest.approx(q, rel=1e-10)
+
+
+def test_multigrid_and_direct_pressure_solvers_agree(tilted_column):
+    """The AMG-preconditioned CG (default above `GasSolver.AMG_THRESHOLD` unknowns) and the
+    direct LU solve give the same field: both converge to 1e-13 of |rhs|, so the pressures agree
+    to ~1e-9 of the drop across the column and continuity holds to 1e-10 (checked in `run_bed`)."""
+    fields = {}
+    for name in ("direct", "amg"):
+        solver, state, _ = tilted_bed(tilted_column, 8, merge=False, pressure_solver=name)
+        assert solver.pressure_solver == name
+        fields[name] = state
+    drop = ergun(0.1, 1e-3) * L
+    assert np.max(np.abs(fields["amg"].p - fields["direct"].p)) < 1e-9 * drop
+    for d in range(3):
+        assert np.max(np.abs(fields["amg"].u[d] - fields["direct"].u[d])) < 1e-9 * 0.1
 
 
 @pytest.fixture(scope="module")
