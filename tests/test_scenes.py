@@ -43,8 +43,8 @@ def window_mean(rows, t0):
 def test_rotated_bed_carries_the_aligned_beds_pressure_drop(tmp_path):
     """The bed turned 30° about the vertical against the aligned one, over its first 40 ms, while
     the gas lifts the packed bed (no bubbles yet, so no bubbling noise): the pressure drops over
-    20–40 ms agree within 3 % (two seeds of the aligned bed differ by ~0.5 %), and the rotated
-    bed's inflow is U × the bottom's area exactly."""
+    20–40 ms agree within 3 % (a bound, not yet set against the seed-to-seed scatter), and the
+    rotated bed's inflow is U × the bottom's area (float32 corners of box.stl)."""
     t_end = 0.04
     aligned = run_scene("uniform_bed", tmp_path / "aligned", t_end)[2]
     sim, _, rotated = run_scene("uniform_bed_rotated", tmp_path / "rotated", t_end)
