@@ -3,10 +3,12 @@
 One step = deposition (ε_s, v_s, drag to the faces) + interpolation, implicit drag, Garg's
 frictional correction, the move and the facet/box wall collisions — everything the parcels cost
 in an MPPIC step except the gas solve.  Two scenes: a box (no cut cells) and the conical hopper
-(geometries/hopper.stl, parcels against cut walls).  One core (NUMBA_NUM_THREADS=1), after JIT
-warm-up, parcels sorted by cell once before timing; the gas is at rest with hydrostatic pressure.
+(geometries/hopper.stl, parcels against cut walls).  One core (NUMBA_NUM_THREADS=1, the process
+pinned to one CPU), after JIT warm-up, parcels sorted by cell once before timing; the gas is at
+rest with hydrostatic pressure.  Wall-clock and CPU (process) seconds are both recorded: on a
+shared machine the CPU time is the steadier of the two.
 
-    python benchmarks/bench_parcels.py [--quick]
+    python benchmarks/bench_parcels.py [--quick] [--cpu N]
 
 Writes benchmarks/results/parcels_throughput.csv and .png; prints the table and the fitted
 exponent of time per step against parcel count.
@@ -59,41 +61,48 @@ def measure(name, n_parcels, steps):
     dt = 2e-4
     eps_s, v_s, _, _ = phase.deposit(parcels)
     phase.advance(parcels, dt, u, p, eps_s, v_s, 1.2, 1.8e-5, (0, 0, -9.81))  # warm-up / JIT
-    t_dep = t_adv = 0.0
+    wall = np.zeros(2)  # deposit, advance
+    cpu = np.zeros(2)
     for _ in range(steps):
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         eps_s, v_s, _, _ = phase.deposit(parcels)
-        t1 = time.perf_counter()
+        w1, c1 = time.perf_counter(), time.process_time()
         phase.advance(parcels, dt, u, p, eps_s, v_s, 1.2, 1.8e-5, (0, 0, -9.81))
-        t2 = time.perf_counter()
-        t_dep += t1 - t0
-        t_adv += t2 - t1
+        w2, c2 = time.perf_counter(), time.process_time()
+        wall += (w1 - w0, w2 - w1)
+        cpu += (c1 - c0, c2 - c1)
     n = len(parcels)
-    per_step = (t_dep + t_adv) / steps
     return {"scene": name, "parcels": n, "cells": grid.n_cells, "steps": steps,
-            "seconds_per_step": per_step, "deposit_share": t_dep / (t_dep + t_adv),
-            "parcel_steps_per_second": n / per_step}
+            "seconds_per_step": wall.sum() / steps, "cpu_seconds_per_step": cpu.sum() / steps,
+            "deposit_share": wall[0] / wall.sum(), "deposit_share_cpu": cpu[0] / cpu.sum(),
+            "parcel_steps_per_second": n * steps / wall.sum(), "parcel_steps_per_cpu_second": n * steps / cpu.sum()}
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="10³–10⁴ parcels, a few steps (smoke test)")
+    ap.add_argument("--cpu", type=int, default=None, help="the CPU to pin to (default: the last one allowed)")
     args = ap.parse_args()
+    cpu = args.cpu if args.cpu is not None else max(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpu})
     counts = (1_000, 10_000) if args.quick else (10_000, 100_000, 1_000_000)
     rows = []
     for name in ("box", "hopper"):
         for n in counts:
             steps = max(3, min(50, int(2e6 / n)))
             row = measure(name, n, steps)
-            row.update({"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+            row.update({"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(), "pinned_cpu": cpu,
                         "numba_threads": os.environ["NUMBA_NUM_THREADS"], "date": datetime.date.today().isoformat()})
             rows.append(row)
-            print(f"{name:7s} {row['parcels']:>9d} parcels  {row['parcel_steps_per_second']:.3g} parcel-steps/s  "
-                  f"({row['seconds_per_step'] * 1e3:.2f} ms/step, deposit {100 * row['deposit_share']:.0f}%)")
+            print(f"{name:7s} {row['parcels']:>9d} parcels  {row['parcel_steps_per_second']:.3g} parcel-steps/s wall, "
+                  f"{row['parcel_steps_per_cpu_second']:.3g} per CPU second  ({row['seconds_per_step'] * 1e3:.2f} ms/step "
+                  f"wall, {row['cpu_seconds_per_step'] * 1e3:.2f} CPU; deposit {100 * row['deposit_share_cpu']:.0f}% "
+                  f"of the CPU time)")
     for name in ("box", "hopper"):
         sel = [r for r in rows if r["scene"] == name]
-        slope = np.polyfit(np.log([r["parcels"] for r in sel]), np.log([r["seconds_per_step"] for r in sel]), 1)[0]
-        print(f"{name}: time per step ∝ parcels^{slope:.2f}")
+        for key in ("seconds_per_step", "cpu_seconds_per_step"):
+            slope = np.polyfit(np.log([r["parcels"] for r in sel]), np.log([r[key] for r in sel]), 1)[0]
+            print(f"{name}: {key.replace('_', ' ')} ∝ parcels^{slope:.2f}")
     if args.quick:
         return
     os.makedirs(RESULTS, exist_ok=True)
@@ -109,7 +118,10 @@ def main():
     fig, ax = plt.subplots(figsize=(6, 4))
     for name in ("box", "hopper"):
         sel = [r for r in rows if r["scene"] == name]
-        ax.loglog([r["parcels"] for r in sel], [r["parcel_steps_per_second"] for r in sel], "o-", label=name)
+        line, = ax.loglog([r["parcels"] for r in sel], [r["parcel_steps_per_cpu_second"] for r in sel], "o-",
+                          label=f"{name} (CPU time)")
+        ax.loglog([r["parcels"] for r in sel], [r["parcel_steps_per_second"] for r in sel], "s:", color=line.get_color(),
+                  label=f"{name} (wall clock)")
     ax.axhline(1e7, color="grey", ls="--", label="target 10⁷")
     ax.set_xlabel("parcels")
     ax.set_ylabel("parcel-steps per second (one core)")

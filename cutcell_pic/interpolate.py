@@ -227,15 +227,16 @@ def gather(field_flat, idx, w, m):
 def gather_rows(pack, idx, w, base, m):
     """Σ_q w_q pack[idx_q, 0:4] over the m listed nodes from slot ``base`` of a (nodes, 4) pack
     (the four values of a node share a cache line; sums kept in registers)."""
-    g0 = g1 = g2 = g3 = 0.0
+    g = (0.0, 0.0, 0.0, 0.0)
     for q in range(base, base + m):
-        row = idx[q]
-        wq = w[q]
-        g0 += wq * pack[row, 0]
-        g1 += wq * pack[row, 1]
-        g2 += wq * pack[row, 2]
-        g3 += wq * pack[row, 3]
-    return g0, g1, g2, g3
+        g = _plus_row(g, w[q], pack, idx[q])
+    return g
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _plus_row(g, wq, pack, row):
+    """g + w_q pack[row, 0:4] (a 4-tuple)."""
+    return g[0] + wq * pack[row, 0], g[1] + wq * pack[row, 1], g[2] + wq * pack[row, 2], g[3] + wq * pack[row, 3]
 
 
 @njit(cache=True, error_model="numpy")
@@ -274,14 +275,11 @@ def plain_weights(x, lattice, lo, inv_h, shape, idx, w):
 def gather_plain(pack, s0, s1, s2, lattice, shape):
     """`gather_rows` over the eight plain trilinear nodes of a lattice around the point s."""
     i0, j0, k0, fx, fy, fz, sy, sz = plain_corner(s0, s1, s2, lattice, shape)
-    g0 = g1 = g2 = g3 = 0.0
+    g = (0.0, 0.0, 0.0, 0.0)
     for q in range(8):
         row, wq = trilinear_node(q, i0, j0, k0, fx, fy, fz, sy, sz)
-        g0 += wq * pack[row, 0]
-        g1 += wq * pack[row, 1]
-        g2 += wq * pack[row, 2]
-        g3 += wq * pack[row, 3]
-    return g0, g1, g2, g3
+        g = _plus_row(g, wq, pack, row)
+    return g
 
 
 @njit(cache=True, error_model="numpy")

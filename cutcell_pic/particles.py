@@ -279,6 +279,7 @@ class ParticlePhase:
         self.inv_h = 1.0 / self.h
         self.shape = np.asarray(grid.shape)
         self.kappa = cells.volume_fraction
+        self.fluid_volume = cells.fluid_volume
         self.aperture = cells.area_fraction
         self.reach = reach_masks(self.kappa, *self.aperture)
         self.interior = interior_cells(self.kappa, *self.aperture)
@@ -390,9 +391,14 @@ class ParticlePhase:
                                         self.aperture[0], self.aperture[1], self.aperture[2], self.reach,
                                         self.interior)
         eps_s, v_s = _group_average(cell_sums, self.target, self.group_fluid)
-        eps_s, v_s = _spread_overfull(eps_s.reshape(self.kappa.shape), v_s.reshape(self.kappa.shape + (3,)), self.cells)
-        beta = [face_sums[d][:, 0].reshape(self.aperture[d].shape) * self.inv_face_volume[d] for d in range(3)]
-        beta_vs = [face_sums[d][:, 1].reshape(self.aperture[d].shape) * self.inv_face_volume[d] for d in range(3)]
+        eps_s, v_s = _spread_overfull(eps_s.reshape(self.kappa.shape), v_s.reshape(self.kappa.shape + (3,)), self.kappa,
+                                      self.fluid_volume, self.aperture[0], self.aperture[1], self.aperture[2],
+                                      self.grid.face_areas, 1.0)
+        beta, beta_vs = [], []
+        for d in range(3):
+            b, bv = _face_fields(face_sums[d], self.inv_face_volume[d].ravel())
+            beta.append(b.reshape(self.aperture[d].shape))
+            beta_vs.append(bv.reshape(self.aperture[d].shape))
         return eps_s, v_s, beta, beta_vs
 
     def advance(self, parcels: Parcels, dt: float, u_gas, p_gas, eps_s, v_s, rho_g: float, mu_g: float,
@@ -402,7 +408,7 @@ class ParticlePhase:
         field = stress.cell_field(eps_s)
         packs = [_pack_faces(u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d]),
                              self.box_kind[d, 0] == BOX_PERIODIC) for d in range(3)]
-        pack_c = np.ascontiguousarray(np.column_stack([eps_s.ravel(), v_s.reshape(-1, 3)]))
+        pack_c = _pack_cells(eps_s, v_s)
         walls = (self.geom.triangles, self.geom.normals, self.outlet_facet, self.cells.facet_ptr, self.cells.facet_index,
                  self.hi, self.h, self.box_kind, float(self.settings.restitution_normal),
                  float(self.settings.restitution_tangential))
@@ -453,71 +459,127 @@ def _pack_faces(u_d, p, stress_field, aperture, d, h, periodic):
     sx, sy, sz = aperture.shape
     out = np.zeros((sx * sy * sz, 4))
     n_d = p.shape[d]
+    stride = p.shape[1] * p.shape[2] if d == 0 else (p.shape[2] if d == 1 else 1)  # of the cells along d
+    p_flat = np.ascontiguousarray(p).reshape(-1)
+    field_flat = np.ascontiguousarray(stress_field).reshape(-1)
     m = 0
     for i in range(sx):
         for j in range(sy):
             for k in range(sz):
                 out[m, 0] = u_d[i, j, k]
-                q = i if d == 0 else (j if d == 1 else k)
-                if periodic and (q == 0 or q == n_d) and aperture[i, j, k] > 0.0:
-                    hi_i, hi_j, hi_k = (0, j, k) if d == 0 else ((i, 0, k) if d == 1 else (i, j, 0))
-                    lo_i, lo_j, lo_k = (n_d - 1, j, k) if d == 0 else ((i, n_d - 1, k) if d == 1 else (i, j, n_d - 1))
-                    out[m, 1] = (p[hi_i, hi_j, hi_k] - p[lo_i, lo_j, lo_k]) / h
-                    out[m, 2] = (stress_field[hi_i, hi_j, hi_k] - stress_field[lo_i, lo_j, lo_k]) / h
-                    m += 1
-                    continue
-                # the cells on either side; a box face borrows the gradient of its neighbour face
-                qi = min(max(q, 1), n_d - 1) if n_d > 1 else -1
-                if qi > 0 and aperture[i, j, k] > 0.0:
-                    ri, rj, rk = (qi, j, k) if d == 0 else ((i, qi, k) if d == 1 else (i, j, qi))
-                    li, lj, lk = (qi - 1, j, k) if d == 0 else ((i, qi - 1, k) if d == 1 else (i, j, qi - 1))
-                    out[m, 1] = (p[ri, rj, rk] - p[li, lj, lk]) / h
-                    if 0 < q < n_d:
-                        out[m, 2] = (stress_field[ri, rj, rk] - stress_field[li, lj, lk]) / h
+                if aperture[i, j, k] > 0.0:
+                    q = i if d == 0 else (j if d == 1 else k)
+                    c = (i * p.shape[1] + j) * p.shape[2] + k  # the cell above the face (index arithmetic only)
+                    if periodic and (q == 0 or q == n_d):
+                        right, left = c - q * stride, c + (n_d - 1 - q) * stride
+                        out[m, 1] = (p_flat[right] - p_flat[left]) / h
+                        out[m, 2] = (field_flat[right] - field_flat[left]) / h
+                    elif n_d > 1:
+                        # the cells on either side; a box face borrows the gradient of its neighbour face
+                        right = c + (min(max(q, 1), n_d - 1) - q) * stride
+                        out[m, 1] = (p_flat[right] - p_flat[right - stride]) / h
+                        if 0 < q < n_d:
+                            out[m, 2] = (field_flat[right] - field_flat[right - stride]) / h
                 m += 1
     return out
 
 
-def _spread_overfull(eps_s, v_s, cells, limit=1.0):
+@njit(cache=True, error_model="numpy")
+def _pack_cells(eps_s, v_s):
+    """(cells, 4) columns: ε_s and v_s (a cell's row fills 32 bytes)."""
+    n = eps_s.size
+    out = np.empty((n, 4))
+    eps_flat = np.ascontiguousarray(eps_s).reshape(-1)
+    v_flat = np.ascontiguousarray(v_s).reshape(n, 3)
+    for c in range(n):
+        out[c, 0] = eps_flat[c]
+        for d in range(3):
+            out[c, 1 + d] = v_flat[c, d]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _face_fields(face_sums, inv_face_volume):
+    """β = Σ w β̃ V_p / V_f and β v_s = Σ w β̃ V_p v_p / V_f per face, from one axis's (faces, 2) sums."""
+    n = face_sums.shape[0]
+    beta = np.empty(n)
+    beta_vs = np.empty(n)
+    for f in range(n):
+        beta[f] = face_sums[f, 0] * inv_face_volume[f]
+        beta_vs[f] = face_sums[f, 1] * inv_face_volume[f]
+    return beta, beta_vs
+
+
+@njit(cache=True, error_model="numpy")
+def _spread_overfull(eps_s, v_s, kappa, fluid_volume, ax, ay, az, face_areas, limit):
     """Move the solids volume above ``limit`` out of overfull cut cells, with its momentum, into
     their open neighbours (in proportion to the open face areas, up to the room the neighbours
-    have); conservative in volume and momentum.  Returns (ε_s, v_s)."""
-    cut = (cells.volume_fraction > 0) & (cells.volume_fraction < 1)
-    if not np.any(cut & (eps_s > limit)):
+    have); conservative in volume and momentum.  Cells are visited in C order, each passing on
+    what it holds by then.  Returns (ε_s, v_s), the inputs themselves when no cut cell is overfull.
+    """
+    nx, ny, nz = eps_s.shape
+    overfull = np.zeros((nx, ny, nz), dtype=np.bool_)  # the cut cells above the limit
+    any_over = False
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                overfull[i, j, k] = 0.0 < kappa[i, j, k] < 1.0 and eps_s[i, j, k] > limit
+                any_over |= overfull[i, j, k]
+    if not any_over:
         return eps_s, v_s
-    vol = eps_s * cells.fluid_volume
-    mom = vol[..., None] * v_s
-    room_cap = limit * cells.fluid_volume
-    grid = cells.grid
-    for i, j, k in np.argwhere(cut & (eps_s > limit)):
-        excess = vol[i, j, k] - room_cap[i, j, k]
-        nbrs, share = [], []
-        for d in range(3):
-            for side in (0, 1):
-                idx = [i, j, k]
-                idx[d] += 2 * side - 1
-                if not 0 <= idx[d] < grid.shape[d]:
+    vol = eps_s * fluid_volume
+    mom = np.empty((nx, ny, nz, 3))
+    for d in range(3):
+        mom[..., d] = vol * v_s[..., d]
+    room_cap = limit * fluid_volume
+    nb = np.empty((6, 3), dtype=np.int64)
+    share = np.empty(6)
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if not overfull[i, j, k]:
                     continue
-                face = [i, j, k]
-                face[d] += side
-                a = cells.area_fraction[d][tuple(face)] * grid.face_areas[d]
-                room = room_cap[tuple(idx)] - vol[tuple(idx)]
-                if a > 0 and room > 0:
-                    nbrs.append(tuple(idx))
-                    share.append(a)
-        if not nbrs:
-            continue
-        share = np.asarray(share) / np.sum(share)
-        velocity = v_s[i, j, k].copy()
-        for nb, s_ in zip(nbrs, share):
-            moved = min(excess * s_, room_cap[nb] - vol[nb])
-            vol[nb] += moved
-            vol[i, j, k] -= moved
-            mom[nb] += moved * velocity
-            mom[i, j, k] -= moved * velocity
-    with np.errstate(invalid="ignore", divide="ignore"):
-        eps_new = np.where(cells.fluid_volume > 0, vol / np.where(cells.fluid_volume > 0, cells.fluid_volume, 1.0), 0.0)
-        v_new = np.where(vol[..., None] > 0, mom / np.where(vol > 0, vol, 1.0)[..., None], 0.0)
+                excess = vol[i, j, k] - room_cap[i, j, k]
+                count = 0
+                total = 0.0
+                for d in range(3):
+                    for side in range(2):
+                        a, b, c = i, j, k
+                        if d == 0:
+                            a += 2 * side - 1
+                            open_area = ax[i + side, j, k]
+                        elif d == 1:
+                            b += 2 * side - 1
+                            open_area = ay[i, j + side, k]
+                        else:
+                            c += 2 * side - 1
+                            open_area = az[i, j, k + side]
+                        if a < 0 or b < 0 or c < 0 or a >= nx or b >= ny or c >= nz:
+                            continue
+                        area = open_area * face_areas[d]
+                        if area > 0 and room_cap[a, b, c] - vol[a, b, c] > 0:
+                            nb[count, 0], nb[count, 1], nb[count, 2] = a, b, c
+                            share[count] = area
+                            total += area
+                            count += 1
+                for q in range(count):
+                    a, b, c = nb[q, 0], nb[q, 1], nb[q, 2]
+                    moved = min(excess * (share[q] / total), room_cap[a, b, c] - vol[a, b, c])
+                    vol[a, b, c] += moved
+                    vol[i, j, k] -= moved
+                    for d in range(3):
+                        mom[a, b, c, d] += moved * v_s[i, j, k, d]
+                        mom[i, j, k, d] -= moved * v_s[i, j, k, d]
+    eps_new = np.zeros((nx, ny, nz))
+    v_new = np.zeros((nx, ny, nz, 3))
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if fluid_volume[i, j, k] > 0:
+                    eps_new[i, j, k] = vol[i, j, k] / fluid_volume[i, j, k]
+                if vol[i, j, k] > 0:
+                    for d in range(3):
+                        v_new[i, j, k, d] = mom[i, j, k, d] / vol[i, j, k]
     return eps_new, v_new
 
 
@@ -591,20 +653,18 @@ def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h,
     walls: (triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t) of `wall_step`.
     """
     triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t = walls
-    h0, h1, h2 = h[0], h[1], h[2]
+    h3, lo3, hi3 = (h[0], h[1], h[2]), (lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2])
     periodic = (box_kind[0, 0] == BOX_PERIODIC, box_kind[1, 0] == BOX_PERIODIC, box_kind[2, 0] == BOX_PERIODIC)
     idx = np.empty(32, dtype=np.int64)
     w = np.empty(32)
     m = np.empty(4, dtype=np.int64)
-    start = np.empty(3)
     p = np.empty(3)
     q = np.empty(3)
     n_left = 0
     for n in range(position.shape[0]):
         if status[n] != PARCEL_ACTIVE:
             continue
-        for d in range(3):
-            start[d] = position[n, d]
+        start = (position[n, 0], position[n, 1], position[n, 2])
         s0, s1, s2, ci, cj, ck = grid_coordinates(start[0], start[1], start[2], lo, inv_h, shape)
         if interior[ci, cj, ck]:
             es, vs0, vs1, vs2 = gather_plain(pack_c, s0, s1, s2, -1, shape)
@@ -629,8 +689,8 @@ def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h,
         v2 = _new_velocity(velocity[n, 2], uz, dpz, gz, vs2, gravity[2], dt, rho_p, rate, stress_params, scale)
         velocity[n, 0], velocity[n, 1], velocity[n, 2] = v0, v1, v2
         position[n, 0], position[n, 1], position[n, 2] = start[0] + dt * v0, start[1] + dt * v1, start[2] + dt * v2
-        if not meets_no_wall(free_block[ci, cj, ck], start[0], start[1], start[2], position[n, 0], position[n, 1],
-                             position[n, 2], h0, h1, h2):
+        if not meets_no_wall(free_block[ci, cj, ck], start, (position[n, 0], position[n, 1], position[n, 2]), h3, lo3,
+                             hi3):
             n_left += wall_step(n, start, position, velocity, status, triangles, normals, outlet_facet, facet_ptr,
                                 facet_index, kappa, lo, hi, h, box_kind, e_n, e_t, p, q)
             continue

@@ -62,17 +62,18 @@ def _segment_cells(p, q, lo, h, nx, ny, nz):
 
 @njit(cache=True, error_model="numpy")
 def facet_free_blocks(facet_ptr, kappa):
-    """Cells whose 3×3×3 block lies inside the grid, holds fluid everywhere and lists no facet: a
-    step of less than half a cell from such a cell meets no wall (`meets_no_wall`)."""
+    """Cells whose 3×3×3 block (clipped to the grid) holds fluid everywhere and lists no facet:
+    a step of less than half a cell from there that stays in the box meets no wall
+    (`meets_no_wall`)."""
     nx, ny, nz = kappa.shape
     free = np.zeros((nx, ny, nz), dtype=np.bool_)
-    for i in range(1, nx - 1):
-        for j in range(1, ny - 1):
-            for k in range(1, nz - 1):
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
                 ok = True
-                for a in range(i - 1, i + 2):
-                    for b in range(j - 1, j + 2):
-                        for c in range(k - 1, k + 2):
+                for a in range(max(i - 1, 0), min(i + 2, nx)):
+                    for b in range(max(j - 1, 0), min(j + 2, ny)):
+                        for c in range(max(k - 1, 0), min(k + 2, nz)):
                             cell = (a * ny + b) * nz + c
                             if kappa[a, b, c] <= 0.0 or facet_ptr[cell + 1] > facet_ptr[cell]:
                                 ok = False
@@ -81,10 +82,14 @@ def facet_free_blocks(facet_ptr, kappa):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def meets_no_wall(free_block, p0, p1, p2, q0, q1, q2, h0, h1, h2):
-    """True when the step p → q certainly crosses no facet and no box face: it starts in a
-    `facet_free_blocks` cell and moves less than half a cell along every axis."""
-    return free_block and abs(q0 - p0) < 0.5 * h0 and abs(q1 - p1) < 0.5 * h1 and abs(q2 - p2) < 0.5 * h2
+def meets_no_wall(free_block, p, q, h, lo, hi):
+    """True when the step p → q (3-tuples) certainly crosses no facet and no box face: it starts in
+    a `facet_free_blocks` cell, moves less than half a cell along every axis and ends in the box
+    (so the cells `_reflect` would search lie in the block).  h, lo, hi: 3-tuples of the grid."""
+    for d in range(3):
+        if not (abs(q[d] - p[d]) < 0.5 * h[d] and lo[d] <= q[d] <= hi[d]):
+            return False
+    return free_block
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -96,7 +101,7 @@ def periodic_image(x, lo, hi):
 @njit(cache=True, error_model="numpy")
 def wall_step(n, start, position, velocity, status, triangles, normals, outlet_facet, facet_ptr, facet_index, kappa,
               lo, hi, h, box_kind, e_n, e_t, p, q):
-    """Apply the walls to parcel n's step from ``start`` ((3,)) to ``position[n]`` (in place);
+    """Apply the walls to parcel n's step from ``start`` (a 3-tuple) to ``position[n]`` (in place);
     returns 1 if it left through an outlet or an open box face (its status says so), else 0.
     ``p``, ``q`` are (3,) work arrays.
     """
