@@ -110,6 +110,11 @@ def main():
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
+    plot(rows)
+
+
+def plot(rows):
+    """Throughput against parcel count (CPU and wall-clock seconds), to results/parcels_throughput.png."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -118,14 +123,14 @@ def main():
     fig, ax = plt.subplots(figsize=(6, 4))
     for name in ("box", "hopper"):
         sel = [r for r in rows if r["scene"] == name]
-        line, = ax.loglog([r["parcels"] for r in sel], [r["parcel_steps_per_cpu_second"] for r in sel], "o-",
-                          label=f"{name} (CPU time)")
-        ax.loglog([r["parcels"] for r in sel], [r["parcel_steps_per_second"] for r in sel], "s:", color=line.get_color(),
+        parcels = [float(r["parcels"]) for r in sel]
+        line, = ax.loglog(parcels, [float(r["parcel_steps_per_cpu_second"]) for r in sel], "o-", label=f"{name} (CPU time)")
+        ax.loglog(parcels, [float(r["parcel_steps_per_second"]) for r in sel], "s:", color=line.get_color(),
                   label=f"{name} (wall clock)")
     ax.axhline(1e7, color="grey", ls="--", label="target 10⁷")
     ax.set_xlabel("parcels")
     ax.set_ylabel("parcel-steps per second (one core)")
-    ax.set_title("particle phase throughput (deposit + drag + stress + move + walls)")
+    ax.set_title("particle phase: deposit, drag, stress, move, walls")
     ax.legend()
     fig.tight_layout()
     fig.savefig(os.path.join(RESULTS, "parcels_throughput.png"), dpi=120)
