@@ -183,7 +183,8 @@ def momentum_system(d, nodes, nb, kind, dist, wall_u, trans, cell_lo, cell_hi, c
 
     Shortley–Weller coefficients c_± = 2 / (h_± (h_+ + h_−)) per direction with the wall at its
     exact distance along the grid line; hybrid central/upwind advection (central where the cell
-    Péclet number is below 2).  u_wall is 0 on walls and ``wall_u / ε_f`` on inflow facets
+    Péclet number is below 2; the upwind difference across a link shorter than h/2 is taken over
+    h/2, which keeps explicit advection within the regular CFL limit next to cut walls and inlets).  u_wall is 0 on walls and ``wall_u / ε_f`` on inflow facets
     (``wall_u``: the superficial inflow velocity's d-component, per link).  Writes COO entries
     of the off-diagonal part, the diagonal and the right-hand side; returns the number of entries.
     """
@@ -238,12 +239,12 @@ def momentum_system(d, nodes, nb, kind, dist, wall_u, trans, cell_lo, cell_hi, c
             if ue == 0.0:
                 continue
             peclet = rho * abs(ue) * h / mu if mu > 0 else 1e300
-            if peclet < 2.0:
+            if peclet < 2.0:  # the implicit viscous diagonal dominates even across short links
                 grad = (hm * hm * (vp - up) + hp * hp * (up - vm)) / (hp * hm * (hp + hm))
-            elif ue > 0:
-                grad = (up - vm) / hm
+            elif ue > 0:  # explicit upwind: a link cut short by a wall or inlet counts as half a cell,
+                grad = (up - vm) / max(hm, 0.5 * h)  # else its CFL number ue Δt / h_− has no bound
             else:
-                grad = (vp - up) / hp
+                grad = (vp - up) / max(hp, 0.5 * h)
             adv += ue * grad
         inertia = rho * ef / dt
         dpdx = (flat_p[cell_hi[n]] - flat_p[cell_lo[n]]) / h_d
