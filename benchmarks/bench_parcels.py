@@ -91,13 +91,14 @@ def main():
         for n in counts:
             steps = max(3, min(50, int(2e6 / n)))
             row = measure(name, n, steps)
-            row.update({"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(), "pinned_cpu": cpu,
+            row.update({"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+                        "pinned_cpu": cpu,
                         "numba_threads": os.environ["NUMBA_NUM_THREADS"], "date": datetime.date.today().isoformat()})
             rows.append(row)
             print(f"{name:7s} {row['parcels']:>9d} parcels  {row['parcel_steps_per_second']:.3g} parcel-steps/s wall, "
-                  f"{row['parcel_steps_per_cpu_second']:.3g} per CPU second  ({row['seconds_per_step'] * 1e3:.2f} ms/step "
-                  f"wall, {row['cpu_seconds_per_step'] * 1e3:.2f} CPU; deposit {100 * row['deposit_share_cpu']:.0f}% "
-                  f"of the CPU time)")
+                  f"{row['parcel_steps_per_cpu_second']:.3g} per CPU second  "
+                  f"({row['seconds_per_step'] * 1e3:.2f} ms/step wall, {row['cpu_seconds_per_step'] * 1e3:.2f} CPU; "
+                  f"deposit {100 * row['deposit_share_cpu']:.0f}% of the CPU time)")
     for name in ("box", "hopper"):
         sel = [r for r in rows if r["scene"] == name]
         for key in ("seconds_per_step", "cpu_seconds_per_step"):
@@ -124,7 +125,8 @@ def plot(rows):
     for name in ("box", "hopper"):
         sel = [r for r in rows if r["scene"] == name]
         parcels = [float(r["parcels"]) for r in sel]
-        line, = ax.loglog(parcels, [float(r["parcel_steps_per_cpu_second"]) for r in sel], "o-", label=f"{name} (CPU time)")
+        line, = ax.loglog(parcels, [float(r["parcel_steps_per_cpu_second"]) for r in sel], "o-",
+                          label=f"{name} (CPU time)")
         ax.loglog(parcels, [float(r["parcel_steps_per_second"]) for r in sel], "s:", color=line.get_color(),
                   label=f"{name} (wall clock)")
     ax.axhline(1e7, color="grey", ls="--", label="target 10⁷")

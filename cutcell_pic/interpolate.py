@@ -7,6 +7,12 @@ from the point's own cell through open faces inside the 3×3×3 block around it 
 masks, precomputed once).  The weights of the nodes that count are renormalized to sum to one,
 so the interpolation is exact for linear fields wherever all eight nodes count (regular regions),
 and the same weights deposit parcel quantities back (conservative to round-off).
+
+Two paths give these weights.  In interior cells (`interior_cells`: the whole 3×3×3 block regular
+and open) all eight nodes count and the kernels compute the plain trilinear weights in place
+(`plain_corner`, `trilinear_node`, `gather_plain`), with no node lists.  Elsewhere `wall_stencil`
+lists the nodes that count for all four lattices at once (`gather_rows` reads them).  Hot helpers
+take scalars where they can: per-parcel calls that pass many arrays pay numba's reference counts.
 """
 
 import numpy as np
@@ -88,14 +94,6 @@ def _axis_nodes(s, n_nodes):
     if i0 >= n_nodes - 1:
         return n_nodes - 2, 1.0
     return i0, s - i0
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _node_coordinates(x, lattice, lo, inv_h):
-    """Point x in the node units of a lattice (-1: cell centres, d: the d-faces), per axis."""
-    return ((x[0] - lo[0]) * inv_h[0] - (0.0 if lattice == 0 else 0.5),
-            (x[1] - lo[1]) * inv_h[1] - (0.0 if lattice == 1 else 0.5),
-            (x[2] - lo[2]) * inv_h[2] - (0.0 if lattice == 2 else 0.5))
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -189,7 +187,10 @@ def lattice_weights(x, lattice, lo, inv_h, shape, kappa, aperture, reach, cell, 
     lattice = -1: cell centres (``kappa`` holds the fluid); 0, 1, 2: the x-, y-, z-faces
     (``aperture``).  Returns the number of nodes that count (0 when none does).
     """
-    s0, s1, s2 = _node_coordinates(x, lattice, lo, inv_h)
+    s0, s1, s2, _, _, _ = grid_coordinates(x[0], x[1], x[2], lo, inv_h, shape)
+    # node units: s on the face lattice of its own axis, s − ½ on the others
+    s0, s1, s2 = ((s0 if lattice == 0 else s0 - 0.5), (s1 if lattice == 1 else s1 - 0.5),
+                  (s2 if lattice == 2 else s2 - 0.5))
     ci, cj, ck = cell
     holder = kappa if lattice < 0 else aperture
     return _wall_weights(s0, s1, s2, lattice, shape, holder, reach[ci, cj, ck], ci, cj, ck, idx, w, 0)

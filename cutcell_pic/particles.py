@@ -409,8 +409,8 @@ class ParticlePhase:
         packs = [_pack_faces(u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d]),
                              self.box_kind[d, 0] == BOX_PERIODIC) for d in range(3)]
         pack_c = _pack_cells(eps_s, v_s)
-        walls = (self.geom.triangles, self.geom.normals, self.outlet_facet, self.cells.facet_ptr, self.cells.facet_index,
-                 self.hi, self.h, self.box_kind, float(self.settings.restitution_normal),
+        walls = (self.geom.triangles, self.geom.normals, self.outlet_facet, self.cells.facet_ptr,
+                 self.cells.facet_index, self.hi, self.h, self.box_kind, float(self.settings.restitution_normal),
                  float(self.settings.restitution_tangential))
         return _advance(parcels.position, parcels.velocity, parcels.diameter, parcels.density, parcels.drag,
                         parcels.status, float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.aperture[0],
@@ -593,7 +593,8 @@ def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, 
     """
     nx, ny, nz = shape[0], shape[1], shape[2]
     cell_sums = np.zeros((nx * ny * nz, 4))
-    face_sums = (np.zeros(((nx + 1) * ny * nz, 2)), np.zeros((nx * (ny + 1) * nz, 2)), np.zeros((nx * ny * (nz + 1), 2)))
+    face_sums = (np.zeros(((nx + 1) * ny * nz, 2)), np.zeros((nx * (ny + 1) * nz, 2)),
+                 np.zeros((nx * ny * (nz + 1), 2)))
     idx = np.empty(32, dtype=np.int64)
     w = np.empty(32)
     m = np.empty(4, dtype=np.int64)

@@ -7,7 +7,9 @@ e_n and the tangential part keeps a fraction e_t; the rest of the displacement i
 the same way, and the new segment is tested again (several bounces in one step: corners,
 wedges).  Facets tagged as outlets remove the parcel instead.  A parcel whose end point would
 still lie in a covered cell is put back where it started, its velocity reflected — so no
-parcel ever ends up outside the fluid.
+parcel ever ends up outside the fluid.  A step of less than half a cell that starts in a cell
+with no facet and no solid within one cell (`facet_free_blocks`) and stays in the box cannot
+meet a wall: the kernels skip the tests for it (`meets_no_wall`), with the same result.
 """
 
 import numpy as np
