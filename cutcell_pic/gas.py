@@ -310,6 +310,9 @@ class GasSolver:
         self.surface_inflow = np.zeros(n)  # volume flux into each cell [m^3/s]
         outlet_area = np.zeros(n)
         outlet_p = np.zeros(n)
+        outlet_point = np.zeros((n, 3))  # area-weighted Σ of the cell centre's projections on the outlet facets
+        outlet_normal = np.zeros((n, 3))
+        centres = self.grid.cell_center_points().reshape(-1, 3)
         self.has_surface_outlet = False
         for patch in patches:
             mask = resolve_facets(geom, patch.facets)
@@ -322,16 +325,26 @@ class GasSolver:
             else:
                 outlet_area += area
                 outlet_p += area * float(patch.pressure)
+                facet, cell, a = cells.facet_index[pieces], piece_cell[pieces], cells.facet_area[pieces]
+                nf = geom.normals[facet]
+                offset = np.einsum("ij,ij->i", centres[cell] - geom.triangles[facet, 0], nf)
+                for d in range(3):
+                    outlet_point[:, d] += np.bincount(cell, weights=a * (centres[cell, d] - offset * nf[:, d]), minlength=n)
+                    outlet_normal[:, d] += np.bincount(cell, weights=a * nf[:, d], minlength=n)
                 self.has_surface_outlet = True
         sel = outlet_area > 0
         self.outlet_cells = np.flatnonzero(sel)
         self.outlet_area = outlet_area[sel]
         self.outlet_pressure = outlet_p[sel] / np.maximum(outlet_area[sel], 1e-300)
+        # the outlet as the plane of its own facets in each cell (walls that share the cell do not count)
+        point = outlet_point[sel] / self.outlet_area[:, None]
+        unit = outlet_normal[sel] / np.maximum(np.linalg.norm(outlet_normal[sel], axis=1), 1e-300)[:, None]
         cent = cells.fluid_centroid.reshape(-1, 3)[sel]
-        wall = cells.wall_centroid.reshape(-1, 3)[sel]
-        normal = cells.wall_normal.reshape(-1, 3)[sel]
-        dist = np.abs(np.einsum("ij,ij->i", wall - cent, normal / np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]))
+        dist = np.abs(np.einsum("ij,ij->i", point - cent, unit))
         self.outlet_distance = np.maximum(dist, 0.25 * self.spacing.min())
+        # the hydrostatic difference between the cell's pressure point (its centre, where the MAC
+        # gradients put it) and the outlet: a fluid at rest has p_c − p_out equal to it exactly
+        self.outlet_head = self.rho * ((centres[sel] - point) @ self.gravity)
 
     def _check_mass_balance_possible(self):
         inflow = self.surface_inflow.sum()
@@ -535,7 +548,8 @@ class GasSolver:
         return out_coef
 
     def _predict_surface_outlets(self, state, eps_new, beta, dt):
-        """Virtual faces at outlet facets, outward velocity u: ρ ε du/dt = ε (p_c − p_out)/δ − β u.
+        """Virtual faces at outlet facets, outward velocity u:
+        ρ ε du/dt = ε (p_c − p_out − ρ g·(x_c − x_w))/δ − β u, x_c the cell centre, x_w the outlet piece's centroid.
 
         Returns (u*, ε/a, ε) per outlet cell; the corrected u = u* + (ε/a) p'_c / δ.
         """
@@ -543,7 +557,8 @@ class GasSolver:
         b = (sum(_cell_mean(beta[d], d) for d in range(3)) / 3.0).ravel()[self.outlet_cells]
         a = self.rho * e / dt + b
         p_c = state.p.ravel()[self.outlet_cells]
-        u_star = (self.rho * e / dt * state.outlet_velocity + e * (p_c - self.outlet_pressure) / self.outlet_distance) / a
+        u_star = (self.rho * e / dt * state.outlet_velocity
+                  + e * (p_c - self.outlet_pressure - self.outlet_head) / self.outlet_distance) / a
         return u_star, e / a, e
 
     def _solve_pressure(self, u_star, coef, eps_f, out_coef, source, outlet):

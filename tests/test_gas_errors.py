@@ -242,3 +242,27 @@ def test_continuity_residual_every_step_box_patches(obstacle):
         assert info["continuity_residual"] <= 1e-10, (n, info["continuity_residual"])
     inflow = 0.2 * np.sum(cells.area_fraction[0][0]) * cells.grid.face_areas[0]
     assert solver.flow_rate(state, 0, cells.grid.shape[0]) == pytest.approx(inflow, rel=1e-10)
+
+
+@pytest.mark.parametrize("angle", [0.0, 30.0])
+def test_gas_at_rest_stays_at_rest_with_an_outlet_across_cut_cells(angle):
+    """Hydrostatics with a surface outlet: a 10 × 50 × 2 cm box turned about z, gravity along its
+    axis, pressure outlet on its top facets (which cut cells, some shared with the side walls).
+    The outlet sees the exact hydrostatic head between each cell centre and its outlet facets,
+    so gas at rest stays at rest (|u| ≤ 1e-12 m/s after 40 steps; it reached 0.9 m/s without)."""
+    rot = trimesh.transformations.rotation_matrix(np.radians(angle), (0, 0, 1))
+    box = trimesh.creation.box(extents=(0.1, 0.5, 0.02))
+    box.apply_transform(rot)
+    geom = cp.surface_geometry(box.vertices, box.faces)
+    axis = rot[:3, :3] @ np.array([0.0, 1.0, 0.0])
+    h = 0.008
+    lo = geom.bounds[0] - 1.3 * h
+    shape = tuple(int(np.ceil((geom.bounds[1][d] - lo[d]) / h + 1.3)) for d in range(3))
+    grid = cp.Grid(tuple(lo), tuple(lo + h * np.array(shape)), shape)
+    top = cp.select_facets(geom, plane=(0.25 * axis, axis))
+    solver = cp.GasSolver(cp.cut_cells(grid, geom), geom, cp.GasProperties(1.2, 1.8e-5), gravity=tuple(-9.81 * axis),
+                          boundaries=[cp.SurfaceOutlet(top, 0.0)], embedded_wall="free-slip")
+    state = solver.initial_state()
+    for _ in range(40):
+        solver.step(state, 1e-3)
+    assert max(np.abs(u).max() for u in state.u) < 1e-12
