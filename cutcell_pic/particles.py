@@ -25,7 +25,7 @@ from .drag import drag_law_id, drag_per_volume
 from .errors import CutCellPicError
 from .interpolate import (gather_plain, gather_rows, grid_coordinates, interior_cells, plain_corner, reach_masks,
                           trilinear_node, wall_stencil)
-from .stress import StressModel, corrected_component, stress_scale
+from .stress import GARG, StressModel, corrected_component, stress_scale
 from .walls import (BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, count_crossings, facet_free_blocks,
                     meets_no_wall, periodic_image, wall_step)
 
@@ -406,6 +406,8 @@ class ParticlePhase:
         """One parcel step (drag and body force, A_coll, move, walls); returns parcels that left."""
         stress = self.settings.stress
         field = stress.cell_field(eps_s)
+        rebound = (self.wall_supported_packs(field > 0, gravity) if stress.model_id == GARG and stress.wall_supported
+                   else np.ones(self.kappa.shape, dtype=np.bool_))
         packs = [_pack_faces(u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d]),
                              self.box_kind[d, 0] == BOX_PERIODIC) for d in range(3)]
         pack_c = _pack_cells(eps_s, v_s)
@@ -416,7 +418,24 @@ class ParticlePhase:
                         parcels.status, float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.aperture[0],
                         self.aperture[1], self.aperture[2], self.reach, self.interior, self.free_block, packs[0],
                         packs[1], packs[2], pack_c, self.drag_id, float(rho_g), float(mu_g),
-                        np.asarray(gravity, dtype=float), stress.parameters(), walls)
+                        np.asarray(gravity, dtype=float), stress.parameters(), rebound, walls)
+
+    def wall_supported_packs(self, packed: np.ndarray, gravity) -> np.ndarray:
+        """Cells in, or next to (26-neighbours), a pack that rests on a wall: a 26-connected group of
+        packed cells with a cell against a wall that gravity pushes it on (a box wall on the low
+        side along gravity, or a cut cell whose wall normal has a component along g)."""
+        from scipy import ndimage
+
+        cube = np.ones((3, 3, 3), dtype=bool)
+        g = np.asarray(gravity, dtype=float)
+        seat = (self.cells.wall_area > 0) & (self.cells.wall_normal @ g > 0)
+        for d in range(3):
+            side = 0 if g[d] < 0 else 1
+            if g[d] != 0.0 and self.box_kind[d, side] == BOX_WALL:
+                seat[(slice(None),) * d + (0 if side == 0 else -1,)] = True
+        labels, _ = ndimage.label(packed, structure=cube)
+        held = np.isin(labels, np.unique(labels[packed & seat]))  # labels of packed cells only: never 0
+        return ndimage.binary_dilation(held, structure=cube) if held.any() else held
 
 
 @njit(cache=True, error_model="numpy")
@@ -645,12 +664,13 @@ def _scatter_rows(sums, idx, w, base, m, amount, velocity, n, d0):
 @njit(cache=True, error_model="numpy")
 def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h, shape, kappa, ax, ay, az,
              reach, interior, free_block, pack_x, pack_y, pack_z, pack_c, drag_id, rho_g, mu_g, gravity, stress_params,
-             walls):
+             rebound, walls):
     """Drag and body force (implicit), A_coll, the move and the walls, for every active parcel;
     returns the number of parcels that left.
 
     pack_d (faces of axis d, 4): u_d, ∂p/∂x_d, the stress gradient's d-component and 0;
     pack_c (cells, 4): ε_s and v_s — packed so each node's values share a cache line.
+    rebound (cells): where Garg's case 1a may act (`ParticlePhase.wall_supported_packs`).
     walls: (triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t) of `wall_step`.
     """
     triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t = walls
@@ -685,9 +705,10 @@ def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h,
         rate = dt * beta / rho_p  # Δt / τ_p
         tau_p = rho_p / beta if beta > 0 else 1e300
         scale = stress_scale(stress_params, es, rho_p, dt, tau_p)
-        v0 = _new_velocity(velocity[n, 0], ux, dpx, gx, vs0, gravity[0], dt, rho_p, rate, stress_params, scale)
-        v1 = _new_velocity(velocity[n, 1], uy, dpy, gy, vs1, gravity[1], dt, rho_p, rate, stress_params, scale)
-        v2 = _new_velocity(velocity[n, 2], uz, dpz, gz, vs2, gravity[2], dt, rho_p, rate, stress_params, scale)
+        here = rebound[ci, cj, ck]
+        v0 = _new_velocity(velocity[n, 0], ux, dpx, gx, vs0, gravity[0], dt, rho_p, rate, stress_params, scale, here)
+        v1 = _new_velocity(velocity[n, 1], uy, dpy, gy, vs1, gravity[1], dt, rho_p, rate, stress_params, scale, here)
+        v2 = _new_velocity(velocity[n, 2], uz, dpz, gz, vs2, gravity[2], dt, rho_p, rate, stress_params, scale, here)
         velocity[n, 0], velocity[n, 1], velocity[n, 2] = v0, v1, v2
         position[n, 0], position[n, 1], position[n, 2] = start[0] + dt * v0, start[1] + dt * v1, start[2] + dt * v2
         if not meets_no_wall(free_block[ci, cj, ck], start, (position[n, 0], position[n, 1], position[n, 2]), h3, lo3,
@@ -702,8 +723,8 @@ def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h,
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _new_velocity(v, u, dp, grad, vs, g, dt, rho_p, rate, stress_params, scale):
+def _new_velocity(v, u, dp, grad, vs, g, dt, rho_p, rate, stress_params, scale, rebound_here):
     """One component of V^{n+1}: Ṽ = (V^n + Δt (g − ∂p/∂x / ρ_p) + (Δt/τ_p) u_g) / (1 + Δt/τ_p) (drag
     implicit, ``rate`` = Δt/τ_p), then A_coll (`corrected_component`)."""
     v_tilde = (v + dt * (g - dp / rho_p) + rate * u) / (1.0 + rate)
-    return corrected_component(stress_params, v_tilde, vs, grad, g, scale)
+    return corrected_component(stress_params, v_tilde, vs, grad, g, scale, rebound_here)

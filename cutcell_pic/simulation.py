@@ -43,6 +43,12 @@ class Simulation:
         self.cells, self.gas, self.mppic, self.parcels = scene.build()
         self.state = self.mppic.initial_state() if self.mppic else self.gas.initial_state()
         self.tap_low, self.tap_high = scene.pressure_tap_weights(self.cells)
+        self._face_taps = None
+        if scene.pressure_taps is None and np.any(scene.gravity):  # default taps: the end layers along gravity
+            axis, low, high = scene._end_layers(self.cells)
+            inward = 1 if low < high else -1
+            height = (abs(high - low) + 1) * self.cells.grid.spacing[axis]
+            self._face_taps = (axis, inward, scene.gas.density * float(np.linalg.norm(scene.gravity)) * height)
         self.mass_out = 0.0
         self.next_output = 0.0
         self.output_index = 0
@@ -57,8 +63,22 @@ class Simulation:
         return float(buoyant.sum() * np.linalg.norm(self.scene.gravity) / self.scene.bed_cross_section(self.cells))
 
     def pressure_drop(self) -> float:
+        """Low tap minus high tap [Pa].  With the default taps (the lowest and the highest fluid layer
+        along gravity) each layer's pressure is carried linearly out to its box face,
+        p_face = (3 p_0 − p_1)/2, and the gas's own head ρ_g |g| H between the two faces is taken
+        off: what is left is the weight the gas carries, the number to set against the buoyant bed
+        weight per area (the cell-centre layers miss the solids in the lowest half cell, ~2 %)."""
         p = self.state.p
-        return float(np.sum(self.tap_low * p) - np.sum(self.tap_high * p))
+        if self._face_taps is None:
+            return float(np.sum(self.tap_low * p) - np.sum(self.tap_high * p))
+        axis, inward, head = self._face_taps
+        fluid = self.cells.volume_fraction > 0
+        ends = []
+        for weights, step in ((self.tap_low, inward), (self.tap_high, -inward)):
+            inner = np.roll(p, -step, axis=axis)  # the next layer inward, at each tap cell
+            has_inner = np.roll(fluid, -step, axis=axis)
+            ends.append(float(np.sum(weights * np.where(has_inner, 1.5 * p - 0.5 * inner, p))))
+        return ends[0] - ends[1] - head
 
     # ---------------------------------------------------------------------- the loop
     def run(self, t_end: float | None = None, restart: str | None = None) -> dict:

@@ -19,6 +19,16 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
     and, with ``case_1a``, a parcel falling into a pack (D·g < 0, u·g > 0) always rebounds,
     u = −e1 u — the fix the seed says made the solver unconditionally stable.
 
+    Garg's corrections are not momentum-conserving: a rebound pushes the parcel without pushing
+    the pack back, and case 1a takes the pack to be at rest, held by a wall.  That is right for a
+    bed resting on a floor, which passes the push on to the wall; a pack that rests on nothing
+    (in a fluidized bed cells reach ε_cp only by parcel-count noise) cannot give that momentum,
+    and there the rebounds were a spurious body force carrying ~8 % of the uniform bed's weight
+    (Δp ≈ 0.9 W/A; the measured momentum budget in the solids).  With ``wall_supported``
+    (default) case 1a acts only in packs connected through packed cells (ε_s ≥ ε_cp,
+    26-neighbours) to a wall that gravity pushes them against, and in the cells next to them
+    (`ParticlePhase.wall_supported_packs`); the other rules act everywhere.
+
 ``"mfix-exa"`` — the later MFIX / MFiX-Exa limiter: Snider's stress and per-direction limiter with
     the drag implicit in the correction, δV = −Δt ∇τ / (ρ_p ε_s (1 + Δt/τ_p)), clipped against
     (1+e)(v_s − Ṽ_p).
@@ -46,6 +56,8 @@ class StressModel:
     restitution : γ (Snider) or e (mfix-exa) of the (1+γ)(v_s − Ṽ) clip (MFIX-PIC default en1 = 0.85)
     e1, e2 : Garg's frictional coefficients of restitution (recommended 0.3–0.6)
     case_1a : Garg's "always rebound" fix (switch off to reproduce the failure the seed reports)
+    wall_supported : case 1a only in (and next to) packs held by a wall; False: everywhere, as
+        Garg and MFIX apply it
     """
 
     name: str = "garg"
@@ -57,6 +69,7 @@ class StressModel:
     e1: float = 0.3
     e2: float = 0.5
     case_1a: bool = True
+    wall_supported: bool = True
 
     def __post_init__(self):
         if self.name not in STRESS_MODELS:
@@ -96,11 +109,11 @@ def stress_scale(params, eps_s, rho_p, dt, tau_p):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def corrected_component(params, u, big_u, grad, gravity, scale):
+def corrected_component(params, u, big_u, grad, gravity, scale, rebound_here):
     """One Cartesian component of Ṽ_p → V^{n+1} by the chosen model (the models act per direction).
 
     u = Ṽ_d, big_u = v_s,d, grad = ∂(τ or χ)/∂x_d and gravity = g_d at the parcel; ``scale`` from
-    `stress_scale`.
+    `stress_scale`; ``rebound_here``: Garg's case 1a may act in the parcel's cell.
     """
     model = int(params[0])
     if model == NO_STRESS:
@@ -126,6 +139,6 @@ def corrected_component(params, u, big_u, grad, gravity, scale):
             u = e2 * u
     elif big_u * big_d > 0.0:
         u = big_u - e1 * rel
-    if params[4] > 0.5 and big_d * gravity < 0.0 and u * gravity > 0.0:
+    if params[4] > 0.5 and rebound_here and big_d * gravity < 0.0 and u * gravity > 0.0:
         u = -e1 * u
     return u
