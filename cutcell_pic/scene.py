@@ -6,13 +6,13 @@ can set ``stress=StressModel("none")``.  `Simulation` runs a scene.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .boundary import BoundaryError
+from .boundary import BoundaryError, SurfaceInflow, SurfaceOutlet
 from .coupling import MPPIC
-from .cutcell import cut_cells
+from .cutcell import cut_cells, staircase_geometry
 from .gas import GasProperties, GasSolver
 from .geometry import Geometry, empty_geometry
 from .grid import Grid
@@ -75,7 +75,8 @@ class Scene:
     fluid cell layer along gravity's main axis.  ``cross_section`` [m²] is the area that carries
     the bed's weight, W/A (default: the lowest fluid layer's mean open section).
     ``references`` holds the numbers the scene is judged against (name → value, with their
-    sources as strings); they are copied into summary.json.
+    sources as strings); they are copied into summary.json.  ``cut_cells`` = "exact" (the cut-cell
+    fractions) or "staircase" (a cell is all fluid or all solid by its centre, for comparison).
     """
 
     name: str
@@ -99,12 +100,23 @@ class Scene:
     references: dict = field(default_factory=dict)
     seed: int = 0
     description: str = ""
+    cut_cells: str = "exact"
+
+    def __post_init__(self):
+        if self.cut_cells not in ("exact", "staircase"):
+            raise ValueError(f"cut_cells must be 'exact' or 'staircase', not {self.cut_cells!r}")
 
     def build(self):
         """(cells, gas solver, MPPIC or None, parcels or None), checking the scene as a user would want."""
         geom = self.geometry if self.geometry is not None else empty_geometry()
+        boundaries, settings = self.boundaries, self.particles
+        if self.cut_cells == "staircase" and geom.n_facets:
+            geom, parent = staircase_geometry(self.grid, geom)
+            boundaries = tuple(_on_staircase(b, parent) for b in boundaries)
+            if settings.outlet_facets is not None and not isinstance(settings.outlet_facets, str):
+                settings = replace(settings, outlet_facets=np.asarray(settings.outlet_facets, dtype=bool)[parent])
         cells = cut_cells(self.grid, geom)
-        gas = GasSolver(cells, geom, self.gas, gravity=self.gravity, boundaries=self.boundaries,
+        gas = GasSolver(cells, geom, self.gas, gravity=self.gravity, boundaries=boundaries,
                         periodic=self.periodic, embedded_wall=self.embedded_wall)
         if self.solids is None:
             return cells, gas, None, None
@@ -113,7 +125,7 @@ class Scene:
                                parcels_per_cell=s.parcels_per_cell, n_parcels=s.parcels,
                                rng=np.random.default_rng(self.seed), velocity=s.velocity,
                                eps_cp=self.particles.stress.eps_cp)
-        phase = ParticlePhase(cells, geom, self.particles, periodic=self.periodic)
+        phase = ParticlePhase(cells, geom, settings, periodic=self.periodic)
         for inlet in self.particles.inlets:
             if inlet.face is None:
                 continue
@@ -167,3 +179,11 @@ class Scene:
             point[axis] = self.grid.lo[axis] + (layer + 0.5) * self.grid.spacing[axis]
             points.append(point)
         return points
+
+
+def _on_staircase(patch, parent):
+    """A surface patch given by a facet mask of the original geometry, as a mask of its staircase
+    facets (``parent``: the original facet each stands for); tag names carry over by themselves."""
+    if isinstance(patch, (SurfaceInflow, SurfaceOutlet)) and not isinstance(patch.facets, str):
+        return replace(patch, facets=np.asarray(patch.facets, dtype=bool)[parent])
+    return patch

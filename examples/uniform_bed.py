@@ -22,7 +22,7 @@ def build(refine=1, parcels=16000, t_end=3.0, stress="garg"):
     return cp.Scene(
         name="uniform_bed",
         description=__doc__.split("\n")[0],
-        grid=cp.Grid((0, 0, 0), (WIDTH, HEIGHT, DEPTH), (20 * refine, 100 * refine, 4 * refine)),
+        grid=cp.Grid((0, 0, 0), (WIDTH, HEIGHT, DEPTH), tuple(max(1, round(n * refine)) for n in (20, 100, 4))),
         gas=cp.GasProperties(density=1.2, viscosity=1.8e-5),
         gravity=(0.0, -9.81, 0.0),
         boundaries=walls + [cp.Inflow("y-", velocity=0.8), cp.PressureOutlet("y+", 0.0)],
