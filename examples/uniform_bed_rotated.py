@@ -5,8 +5,8 @@ parcels, in geometries/box.stl turned 30° about the vertical (gravity stays alo
 is the aligned bed's, only the grid sees the four side walls at an angle, so they cut cells all
 round the bed (the 2 cm depth is four cells across at 30°).  Gas enters through the box's bottom
 facets (`SurfaceInflow`) and leaves through its top facets (`SurfaceOutlet`); gas and parcels slip
-on the facets.  The pressure taps lie half a cell above the bottom and below the top, where the
-aligned bed's layer means are.  Must carry the aligned bed's time-averaged pressure drop within 2 %.
+on the facets.  The pressure drop is measured as in the aligned bed (the default taps: the lowest
+and highest fluid layers carried out to the bottom and top planes, gas head taken off).  Must carry the aligned bed's time-averaged pressure drop within 2 %.
 (Tilting the box in its 10 × 50 plane with gravity instead puts the inlet facets across cells,
 where the gas solver is unstable: see tests/test_scenes.py.)
 
@@ -44,14 +44,12 @@ def build(angle=ANGLE, refine=1, parcels=16000, t_end=3.0):
         a, s, c = points @ across, points @ up, points @ deep
         return (a >= 0) & (a <= width) & (s >= 0) & (s <= bed_height) & (c >= 0) & (c <= depth)
 
-    centre = 0.5 * width * across + 0.5 * depth * deep
     return dataclasses.replace(
         aligned, name="uniform_bed_rotated", description=__doc__.split("\n")[0], geometry=geom,
         grid=grid_around(*geom.bounds, h, on_planes=(False, True, False)),
         boundaries=(cp.SurfaceInflow(cp.select_facets(geom, plane=((0, 0, 0), up)), inflow.velocity),
                     cp.SurfaceOutlet(cp.select_facets(geom, plane=(height * up, up)), 0.0)),
-        embedded_wall="free-slip", solids=dataclasses.replace(aligned.solids, region=bed),
-        pressure_taps=(centre + 0.5 * h * up, centre + (height - 0.5 * h) * up), cross_section=width * depth)
+        embedded_wall="free-slip", solids=dataclasses.replace(aligned.solids, region=bed), cross_section=width * depth)
 
 
 scene = build()
