@@ -136,6 +136,7 @@ def run_point(scene, t_end, t_avg, /, **inputs):
         monitors = _read_csv(os.path.join(out, "monitors.csv"))
         t = monitors.get("time", np.zeros(0))
         row.update(simulated_time=float(t[-1]) if len(t) else 0.0, steps=len(t), parcels=len(sim.parcels),
+                   mean_dt=float(t[-1]) / len(t) if len(t) else float("nan"),
                    max_solids_fraction=sim.max_solids_fraction,
                    overshoot=sim.max_solids_fraction / scene.particles.stress.eps_cp - 1.0)
         if len(t) > 8:  # seconds per step once the JIT and the first factorisations are behind
@@ -226,8 +227,11 @@ def sweep_accuracy(setting, out, meta):
             runs.append((row, prof))
         ref_row, ref_prof = runs[-1]
         for row, prof in runs:
+            if row["status"] != "completed":  # a blown-up run has no errors to chart
+                prof = None
             row["dp_error"] = abs(row.get("dp_over_weight", np.nan) - 1.0)
-            row["bed_height_error"] = abs(row.get("bed_height", np.nan) / ref_row.get("bed_height", np.nan) - 1.0)
+            if row is not ref_row:  # the finest run is the reference of these two, not a point on them
+                row["bed_height_error"] = abs(row.get("bed_height", np.nan) / ref_row.get("bed_height", np.nan) - 1.0)
             if prof is not None and ref_prof is not None and row is not ref_row:
                 on_ref = np.interp(ref_prof[0], prof[0], prof[1])
                 row["profile_error"] = float(np.linalg.norm(on_ref - ref_prof[1]) / np.linalg.norm(ref_prof[1]))
@@ -243,7 +247,7 @@ def plot_accuracy(path, rows):
     metrics = (("dp_error", "|Δp / bed weight − 1|"), ("bed_height_error", "bed height vs finest run"),
                ("profile_error", "ε_s profile vs finest run (L2)"))
     plot_error_panels(path, rows, metrics, [("runs", lambda r: True, "o", "C0")],
-                      lambda r: f"×{r['refine']:g}, {r['parcels']}p")
+                      lambda r: f"×{r['refine']:g}, {r['parcels']:g}p")
 
 
 def plot_error_panels(path, rows, metrics, series, label_of):
@@ -286,7 +290,7 @@ def plot_error_panels(path, rows, metrics, series, label_of):
 # --------------------------------------------------------------------------- 2. staircase
 STAIRCASE = {
     # scene: (t_end, t_avg, cell sizes [m]); each with exact cut cells and with a staircase
-    "default": {"cylinder_bed": (1.0, 0.4, (0.02, 0.0125, 0.01)), "hopper": (1.0, 0.3, (0.02, 0.0133, 0.01))},
+    "default": {"cylinder_bed": (1.0, 0.4, (0.02, 0.0125, 0.01)), "hopper": (1.0, 0.3, (0.02, 0.0125, 0.01))},
     "quick": {"cylinder_bed": (0.05, 0.02, (0.02,)), "hopper": (0.05, 0.02, (0.02,))},
 }
 
@@ -304,24 +308,29 @@ def sweep_staircase(setting, out, meta):
                 _log(f"  staircase {name} cell {cell} m {mode}: {row['status']}, fluid volume "
                      f"{row.get('fluid_volume', float('nan')):.5g} m³, {row['wall_time']:.1f} s")
                 runs.append(row)
-        exact_volume = [r["fluid_volume"] for r in runs if r["cut_cells"] == "exact" and "fluid_volume" in r]
-        module = example(name)
-        if hasattr(module, "RADIUS") and hasattr(module, "HEIGHT"):  # a cylinder meshed at each cell size: πR²H
-            exact_volume = [np.pi * module.RADIUS ** 2 * module.HEIGHT]
-        finest = [r for r in runs if r["cut_cells"] == "exact" and r["cell"] == min(cell_sizes)]
+        staircase_errors(runs, example(name), discharges=bool(scene.references.get("beverloo_discharge_rate")))
         for row in runs:
-            # against the vessel's volume: πR²H for the cylinder (gmsh meshes it at the cell size), else
-            # the STL polyhedron's, which exact cut cells hold to round-off (tests/test_cutcell.py)
-            row["volume_error"] = abs(row.get("fluid_volume", np.nan) / np.median(exact_volume) - 1.0) \
-                if exact_volume else np.nan
-            row["dp_error"] = abs(row.get("dp_over_weight", np.nan) - 1.0)
-            if finest and finest[0].get("discharge_rate"):
-                row["discharge_error"] = abs(row.get("discharge_rate", np.nan) / finest[0]["discharge_rate"] - 1.0)
             row.update(meta)
             rows.append(row)
     write_csv(os.path.join(out, "staircase.csv"), rows)
     plot_staircase(os.path.join(out, "staircase.png"), rows)
     return rows
+
+
+def staircase_errors(runs, module, discharges):
+    """Each run's errors: held volume against the vessel's (πR²H for a cylinder the example meshes at
+    each cell size, else the STL polyhedron's, which exact cut cells hold to round-off), the pressure
+    drop against the bed weight (beds) or the discharge rate against the finest cut-cell run (hoppers)."""
+    exact = [r["fluid_volume"] for r in runs if r["cut_cells"] == "exact" and "fluid_volume" in r]
+    if hasattr(module, "RADIUS") and hasattr(module, "HEIGHT"):
+        exact = [np.pi * module.RADIUS ** 2 * module.HEIGHT]
+    finest = min((r for r in runs if r["cut_cells"] == "exact"), key=lambda r: r["cell"], default=None)
+    for row in runs:
+        row["volume_error"] = abs(row.get("fluid_volume", np.nan) / np.median(exact) - 1.0) if exact else np.nan
+        if not discharges:
+            row["dp_error"] = abs(row.get("dp_over_weight", np.nan) - 1.0)
+        elif finest is not None and finest.get("discharge_rate") and row is not finest:
+            row["discharge_error"] = abs(row.get("discharge_rate", np.nan) / finest["discharge_rate"] - 1.0)
 
 
 def plot_staircase(path, rows):
@@ -394,7 +403,7 @@ def plot_stability(path, rows):
             ax.minorticks_off()
             ax.set_yticks(range(len(values)), [f"{mine[0]['parameter']} = {v:g}" for v in values] if mine else [])
             ax.set_ylim(-0.7, len(values) - 0.3)
-            ax.set_xlabel("time step Δt [s]")
+            ax.set_xlabel("Δt_max [s] (the gas CFL limit may take smaller steps)")
             ax.set_title(f"{name}: {label}", fontsize=9)
             ax.grid(True, alpha=0.3)
     fig.suptitle("max ε_s / ε_cp − 1 over the run: green ≤ 5%, orange ≤ 25%, red > 25%, × blown up", fontsize=10)
@@ -408,8 +417,9 @@ SCALING = {
     # uniform-bed refinements at fixed parcels; parcel counts on the grid of ``parcels_refine``;
     # seconds simulated per run.  At least ~3 parcels per bed cell: with fewer, a cell's share of
     # parcels fluctuates past ε_s = 1
-    "default": {"refine": (0.4, 0.6, 1.0, 1.5, 2.0), "parcels_fixed": 80000, "parcels_refine": 1.0,
-                "parcels": (8000, 24000, 80000, 240000, 800000), "t_end": 0.04},
+    # (the bed holds 3 × 10⁵ real particles: more parcels than that would weigh less than one each)
+    "default": {"refine": (0.4, 0.6, 1.0, 1.5, 2.0), "parcels_fixed": 80000, "parcels_refine": 0.5,
+                "parcels": (2000, 6000, 20000, 60000, 200000), "t_end": 0.04},
     "quick": {"refine": (0.5, 1.0), "parcels_fixed": 8000, "parcels_refine": 0.5, "parcels": (4000, 64000),
               "t_end": 0.02},
 }
@@ -453,7 +463,7 @@ def plot_scaling(path, rows):
         y = np.array([r["seconds_per_step"] for r in mine])
         ax.loglog(x, y, "o-", label=f"~ {kind}^{mine[0]['exponent']:.2f}")
         for r, xi, yi in zip(mine, x, y):
-            ax.annotate(f"{r[fixed]} {fixed}", (xi, yi), fontsize=6, xytext=(3, -9), textcoords="offset points")
+            ax.annotate(f"{r[fixed]:g} {fixed}", (xi, yi), fontsize=6, xytext=(3, -9), textcoords="offset points")
         ax.set_xlabel(kind)
         ax.set_ylabel("wall seconds per MPPIC step (one core)")
         ax.set_title(f"uniform bed: cost against {kind}", fontsize=10)
@@ -467,6 +477,19 @@ def plot_scaling(path, rows):
 # ------------------------------------------------------------------------------------ main
 RUNNERS = {"accuracy": sweep_accuracy, "staircase": sweep_staircase, "stability": sweep_stability,
            "scaling": sweep_scaling}
+PLOTS = {"accuracy": plot_accuracy, "staircase": plot_staircase, "stability": plot_stability, "scaling": plot_scaling}
+
+
+def read_rows(path):
+    """The rows of a sweep's CSV, numbers as floats (what the plots were drawn from)."""
+    def value(text):
+        try:
+            return float(text)
+        except ValueError:
+            return text
+
+    with open(path) as fh:
+        return [{k: value(v) for k, v in r.items() if v != ""} for r in csv.DictReader(fh)]
 
 
 def main(argv=None):
@@ -474,10 +497,16 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="small settings (minutes), as the test runs")
     ap.add_argument("--only", nargs="+", choices=SWEEPS, default=list(SWEEPS))
     ap.add_argument("--out", default=None)
+    ap.add_argument("--replot", action="store_true", help="only redraw the PNGs from the CSVs in the output folder")
     args = ap.parse_args(argv)
     setting = "quick" if args.quick else "default"
     out = args.out or os.path.join(HERE, "results", "charts_quick" if args.quick else "charts")
     os.makedirs(out, exist_ok=True)
+    if args.replot:
+        for name in args.only:
+            if os.path.exists(os.path.join(out, f"{name}.csv")):
+                PLOTS[name](os.path.join(out, f"{name}.png"), read_rows(os.path.join(out, f"{name}.csv")))
+        return {}
     meta = machine_meta()
     JOURNAL[:] = [os.path.join(out, "runs.jsonl")]
     results = {}

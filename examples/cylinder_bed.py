@@ -21,7 +21,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import uniform_bed  # noqa: E402  (the same beads, gas and models)
 
 GEO = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "geometries", "cylinder.geo")
-RADIUS = 0.05
+RADIUS, HEIGHT = 0.05, 0.40  # geometries/cylinder.geo
 
 
 def build(cell=0.01, parcels=16000, t_end=3.0):
