@@ -236,11 +236,8 @@ def sweep_accuracy(setting, out, meta):
                 on_ref = np.interp(ref_prof[0], prof[0], prof[1])
                 row["profile_error"] = float(np.linalg.norm(on_ref - ref_prof[1]) / np.linalg.norm(ref_prof[1]))
             row["reference"] = f"refine {ref_row['refine']}, {ref_row['parcels_requested']} parcels"
-            row.update(meta)
             rows.append(row)
-    write_csv(os.path.join(out, "accuracy.csv"), rows)
-    plot_accuracy(os.path.join(out, "accuracy.png"), rows)
-    return rows
+    return finish("accuracy", out, rows, meta)
 
 
 def plot_accuracy(path, rows):
@@ -309,12 +306,8 @@ def sweep_staircase(setting, out, meta):
                      f"{row.get('fluid_volume', float('nan')):.5g} m³, {row['wall_time']:.1f} s")
                 runs.append(row)
         staircase_errors(runs, example(name), discharges=bool(scene.references.get("beverloo_discharge_rate")))
-        for row in runs:
-            row.update(meta)
-            rows.append(row)
-    write_csv(os.path.join(out, "staircase.csv"), rows)
-    plot_staircase(os.path.join(out, "staircase.png"), rows)
-    return rows
+        rows += runs
+    return finish("staircase", out, rows, meta)
 
 
 def staircase_errors(runs, module, discharges):
@@ -370,11 +363,8 @@ def sweep_stability(setting, out, meta):
                                        parameter="e1" if garg else "P_s", value=value, dt=dt)
                     _log(f"  stability {name} {label} {row['parameter']}={value:g} dt={dt:g}: {row['status']}, "
                          f"overshoot {row.get('overshoot', float('nan')):+.3f}, {row['wall_time']:.1f} s")
-                    row.update(meta)
                     rows.append(row)
-    write_csv(os.path.join(out, "stability.csv"), rows)
-    plot_stability(os.path.join(out, "stability.png"), rows)
-    return rows
+    return finish("stability", out, rows, meta)
 
 
 def plot_stability(path, rows):
@@ -445,11 +435,7 @@ def sweep_scaling(setting, out, meta):
         exponent = fit_exponent([r[kind] for r in mine], [r["seconds_per_step"] for r in mine])
         for r in mine:
             r["exponent"] = exponent
-    for r in rows:
-        r.update(meta)
-    write_csv(os.path.join(out, "scaling.csv"), rows)
-    plot_scaling(os.path.join(out, "scaling.png"), rows)
-    return rows
+    return finish("scaling", out, rows, meta)
 
 
 def plot_scaling(path, rows):
@@ -478,6 +464,15 @@ def plot_scaling(path, rows):
 RUNNERS = {"accuracy": sweep_accuracy, "staircase": sweep_staircase, "stability": sweep_stability,
            "scaling": sweep_scaling}
 PLOTS = {"accuracy": plot_accuracy, "staircase": plot_staircase, "stability": plot_stability, "scaling": plot_scaling}
+
+
+def finish(name, out, rows, meta):
+    """Stamp the machine on every row, write the sweep's CSV and draw its PNG from those rows."""
+    for row in rows:
+        row.update(meta)
+    write_csv(os.path.join(out, f"{name}.csv"), rows)
+    PLOTS[name](os.path.join(out, f"{name}.png"), rows)
+    return rows
 
 
 def read_rows(path):
