@@ -46,7 +46,8 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
 
 import cutcell_pic as cp  # noqa: E402
-from bench_gas import machine_meta, write_csv  # noqa: E402
+from bench_gas import fit_exponent, machine_meta, write_csv  # noqa: E402
+from cutcell_pic.simulation import read_monitors  # noqa: E402
 
 SWEEPS = ("accuracy", "staircase", "stability", "scaling")
 JOURNAL = []  # [path]: every run's row is appended there as it finishes (runs.jsonl), so a long sweep cut short keeps them
@@ -63,7 +64,7 @@ def example(name):
 
 class ProfiledRun(cp.Simulation):
     """A run that also records, for t ≥ ``t_avg``, the time average of the solids fraction per
-    layer along gravity (fluid-volume weighted), and the largest cell ε_s of the whole run."""
+    layer along gravity (fluid-volume weighted)."""
 
     def __init__(self, scene, out_dir, t_avg):
         super().__init__(scene, out_dir, progress=False)
@@ -74,14 +75,11 @@ class ProfiledRun(cp.Simulation):
         self.layer_volume = volume.sum(axis=self.others)
         self.profile_sum = np.zeros(self.layer_volume.shape)
         self.profile_time = 0.0
-        self.max_solids_fraction = 0.0
 
     def _step(self, dt):
         info = super()._step(dt)
-        eps_s = self.mppic.fields[0]
-        self.max_solids_fraction = max(self.max_solids_fraction, float(eps_s.max()))
         if self.state.time > self.t_avg:
-            solids = (eps_s * self.cells.fluid_volume).sum(axis=self.others)
+            solids = (self.mppic.fields[0] * self.cells.fluid_volume).sum(axis=self.others)
             self.profile_sum += dt * solids / np.maximum(self.layer_volume, 1e-300)
             self.profile_time += dt
         return info
@@ -133,12 +131,12 @@ def run_point(scene, t_end, t_avg, /, **inputs):
             _journal(row)
             return row, None
         row["wall_time"] = sim.wall_before  # the time loop (steps and in-run outputs), not setup and final pictures
-        monitors = _read_csv(os.path.join(out, "monitors.csv"))
-        t = monitors.get("time", np.zeros(0))
+        monitors = read_monitors(os.path.join(out, "monitors.csv"))
+        t = monitors["time"]
+        largest = float(monitors["max_solids_fraction"].max()) if len(t) else 0.0  # over every step that completed
         row.update(simulated_time=float(t[-1]) if len(t) else 0.0, steps=len(t), parcels=len(sim.parcels),
-                   mean_dt=float(t[-1]) / len(t) if len(t) else float("nan"),
-                   max_solids_fraction=sim.max_solids_fraction,
-                   overshoot=sim.max_solids_fraction / scene.particles.stress.eps_cp - 1.0)
+                   mean_dt=float(t[-1]) / len(t) if len(t) else float("nan"), max_solids_fraction=largest,
+                   overshoot=largest / scene.particles.stress.eps_cp - 1.0)
         if len(t) > 8:  # seconds per step once the JIT and the first factorisations are behind
             row["seconds_per_step"] = float(np.median(np.diff(monitors["wall_time"][4:])))
         weight = sim.bed_weight_per_area()
@@ -162,14 +160,6 @@ def _journal(row):
             fh.write(json.dumps(row, default=float) + "\n")
 
 
-def _read_csv(path):
-    if not os.path.exists(path):
-        return {}
-    with open(path) as fh:
-        rows = list(csv.DictReader(fh))
-    return {k: np.array([float(r[k]) for r in rows]) for k in (rows[0] if rows else {})}
-
-
 def pareto_front(cost, error):
     """Indices of the points no other point beats in both cost and error, cheapest first."""
     order = np.argsort(cost, kind="stable")
@@ -181,14 +171,26 @@ def pareto_front(cost, error):
     return front
 
 
-def fit_exponent(x, y):
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    ok = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
-    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0]) if ok.sum() >= 2 else float("nan")
-
-
 def _log(msg):
     print(msg, flush=True)
+
+
+def _decorate(ax, xlabel, ylabel, title, legend=True):
+    ax.set_xlabel(xlabel)
+    if ylabel:
+        ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    if legend:
+        ax.legend(fontsize=7)
+    ax.grid(True, which="both", alpha=0.3)
+
+
+def _save(fig, path):
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _plt():
@@ -274,14 +276,8 @@ def plot_error_panels(path, rows, metrics, series, label_of):
             if front:
                 ax.loglog(np.array(walls)[front], np.array(errors)[front], "-", color="C3", lw=1.2, alpha=0.7,
                           label="Pareto front")
-            ax.set_xlabel("wall time [s], one core")
-            ax.set_ylabel(label)
-            ax.set_title(f"{name}: {label}", fontsize=9)
-            ax.legend(fontsize=7)
-            ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+            _decorate(ax, "wall time [s], one core", label, f"{name}: {label}")
+    _save(fig, path)
 
 
 # --------------------------------------------------------------------------- 2. staircase
@@ -393,13 +389,10 @@ def plot_stability(path, rows):
             ax.minorticks_off()
             ax.set_yticks(range(len(values)), [f"{mine[0]['parameter']} = {v:g}" for v in values] if mine else [])
             ax.set_ylim(-0.7, len(values) - 0.3)
-            ax.set_xlabel("Δt_max [s] (the gas CFL limit may take smaller steps)")
-            ax.set_title(f"{name}: {label}", fontsize=9)
-            ax.grid(True, alpha=0.3)
+            _decorate(ax, "Δt_max [s] (the gas CFL limit may take smaller steps)", None, f"{name}: {label}",
+                      legend=False)
     fig.suptitle("max ε_s / ε_cp − 1 over the run: green ≤ 5%, orange ≤ 25%, red > 25%, × blown up", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 # ----------------------------------------------------------------------------- 4. scaling
@@ -432,7 +425,7 @@ def sweep_scaling(setting, out, meta):
             rows.append(row)
     for kind in ("cells", "parcels"):
         mine = [r for r in rows if r["varied"] == kind and "seconds_per_step" in r]
-        exponent = fit_exponent([r[kind] for r in mine], [r["seconds_per_step"] for r in mine])
+        exponent = fit_exponent([r[kind] for r in mine], [r["seconds_per_step"] for r in mine])[0]
         for r in mine:
             r["exponent"] = exponent
     return finish("scaling", out, rows, meta)
@@ -450,14 +443,8 @@ def plot_scaling(path, rows):
         ax.loglog(x, y, "o-", label=f"~ {kind}^{mine[0]['exponent']:.2f}")
         for r, xi, yi in zip(mine, x, y):
             ax.annotate(f"{r[fixed]:g} {fixed}", (xi, yi), fontsize=6, xytext=(3, -9), textcoords="offset points")
-        ax.set_xlabel(kind)
-        ax.set_ylabel("wall seconds per MPPIC step (one core)")
-        ax.set_title(f"uniform bed: cost against {kind}", fontsize=10)
-        ax.legend(fontsize=8)
-        ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+        _decorate(ax, kind, "wall seconds per MPPIC step (one core)", f"uniform bed: cost against {kind}")
+    _save(fig, path)
 
 
 # ------------------------------------------------------------------------------------ main

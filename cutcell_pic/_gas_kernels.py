@@ -184,8 +184,9 @@ def momentum_system(d, nodes, nb, kind, dist, wall_u, trans, cell_lo, cell_hi, c
     Shortley–Weller coefficients c_± = 2 / (h_± (h_+ + h_−)) per direction with the wall at its
     exact distance along the grid line; hybrid central/upwind advection (central where the cell
     Péclet number is below 2; the upwind difference across a link shorter than h/2 is taken over
-    h/2, which keeps explicit advection within the regular CFL limit next to cut walls and inlets).  u_wall is 0 on walls and ``wall_u / ε_f`` on inflow facets
-    (``wall_u``: the superficial inflow velocity's d-component, per link).  Writes COO entries
+    h/2, which keeps explicit advection within the regular CFL limit next to cut walls and inlets).
+    u_wall is 0 on walls and ``wall_u / ε_f`` on inflow facets (``wall_u``: the superficial inflow
+    velocity's d-component, per link).  Writes COO entries
     of the off-diagonal part, the diagonal and the right-hand side; returns the number of entries.
     """
     flat_u = u_d.ravel()

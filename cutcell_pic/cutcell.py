@@ -353,7 +353,7 @@ def staircase_geometry(grid: Grid, geom: Geometry) -> tuple[Geometry, np.ndarray
     if not solid.any():
         raise GridError(f"no cell centre of {grid} lies outside the fluid: the staircase has no wall")
     shape = np.asarray(grid.shape)
-    node_id = lambda i, j, k: (i * (shape[1] + 1) + j) * (shape[2] + 1) + k  # noqa: E731
+    nodes = tuple(int(n) + 1 for n in shape)
     corners, normals = [], []
     for d in range(3):
         t1, t2 = (d + 1) % 3, (d + 2) % 3
@@ -368,7 +368,7 @@ def staircase_geometry(grid: Grid, geom: Geometry) -> tuple[Geometry, np.ndarray
                 n = idx.copy()
                 n[:, t1] += o1
                 n[:, t2] += o2
-                quad.append(node_id(n[:, 0], n[:, 1], n[:, 2]))
+                quad.append(np.ravel_multi_index(n.T, nodes))
             quad = np.stack(quad, axis=1)
             if sign < 0:  # the solid cell is below the face: the normal (into it) is −e_d
                 quad = quad[:, ::-1]
@@ -379,12 +379,9 @@ def staircase_geometry(grid: Grid, geom: Geometry) -> tuple[Geometry, np.ndarray
     faces = np.concatenate(corners)
     used, facet_vertices = np.unique(faces, return_inverse=True)
     facet_vertices = facet_vertices.reshape(-1, 3).astype(np.int64)
-    k = used % (shape[2] + 1)
-    j = (used // (shape[2] + 1)) % (shape[1] + 1)
-    i = used // ((shape[1] + 1) * (shape[2] + 1))
     h = np.asarray(grid.spacing)
     # the grid's own plane coordinates, bit for bit: a facet must lie exactly on its plane
-    points = np.stack([grid.node_coordinates(a)[n] for a, n in enumerate((i, j, k))], axis=1)
+    points = np.stack([grid.node_coordinates(a)[n] for a, n in enumerate(np.unravel_index(used, nodes))], axis=1)
     triangles = np.ascontiguousarray(points[facet_vertices])
     normals = np.ascontiguousarray(np.concatenate(normals))
     centroid = triangles.mean(axis=1)

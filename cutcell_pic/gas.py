@@ -549,7 +549,8 @@ class GasSolver:
 
     def _predict_surface_outlets(self, state, eps_new, beta, dt):
         """Virtual faces at outlet facets, outward velocity u:
-        ρ ε du/dt = ε (p_c − p_out − ρ g·(x_c − x_w))/δ − β u, x_c the cell centre, x_w the outlet piece's centroid.
+        ρ ε du/dt = ε (p_c − p_out − ρ g·(x_c − x_w))/δ − β u, x_c the cell centre, x_w its
+        projection on the planes of the cell's outlet facets (area-weighted).
 
         Returns (u*, ε/a, ε) per outlet cell; the corrected u = u* + (ε/a) p'_c / δ.
         """
@@ -646,7 +647,7 @@ class GasSolver:
         csr = matrix.tocsr()
         for rebuilt in (False, True):
             cached = None if rebuilt else self._hierarchies.get(name)
-            if cached is None or cached[0].levels[0].A.shape != csr.shape:
+            if cached is None:
                 cached = [pyamg.smoothed_aggregation_solver(csr, symmetry="symmetric", max_coarse=500), None]
             count = [0]
 

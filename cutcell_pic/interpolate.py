@@ -77,13 +77,6 @@ def _cell_index(s, n):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def locate(x, lo, inv_h, shape):
-    """Cell index of point x (clamped into the grid)."""
-    return (_cell_index((x[0] - lo[0]) * inv_h[0], shape[0]), _cell_index((x[1] - lo[1]) * inv_h[1], shape[1]),
-            _cell_index((x[2] - lo[2]) * inv_h[2], shape[2]))
-
-
-@njit(cache=True, inline="always", error_model="numpy")
 def _axis_nodes(s, n_nodes):
     """Lower node and weight of the upper node along one axis (s in node units)."""
     if n_nodes == 1:
@@ -180,22 +173,6 @@ def _wall_weights(s0, s1, s2, lattice, shape, holder, mask, ci, cj, ck, idx, w, 
     return m - base
 
 
-@njit(cache=True, error_model="numpy")
-def lattice_weights(x, lattice, lo, inv_h, shape, kappa, aperture, reach, cell, idx, w):
-    """Flat node indices ``idx[8]`` and weights ``w[8]`` of lattice ``lattice`` around point x.
-
-    lattice = -1: cell centres (``kappa`` holds the fluid); 0, 1, 2: the x-, y-, z-faces
-    (``aperture``).  Returns the number of nodes that count (0 when none does).
-    """
-    s0, s1, s2, _, _, _ = grid_coordinates(x[0], x[1], x[2], lo, inv_h, shape)
-    # node units: s on the face lattice of its own axis, s − ½ on the others
-    s0, s1, s2 = ((s0 if lattice == 0 else s0 - 0.5), (s1 if lattice == 1 else s1 - 0.5),
-                  (s2 if lattice == 2 else s2 - 0.5))
-    ci, cj, ck = cell
-    holder = kappa if lattice < 0 else aperture
-    return _wall_weights(s0, s1, s2, lattice, shape, holder, reach[ci, cj, ck], ci, cj, ck, idx, w, 0)
-
-
 @njit(cache=True, inline="always", error_model="numpy")
 def _reached(mask, di, dj, dk):
     if di < -1 or di > 1 or dj < -1 or dj > 1 or dk < -1 or dk > 1:
@@ -213,15 +190,6 @@ def _face_reached(mask, d, di, dj, dk):
     if d == 1:
         return _reached(mask, di, dj - 1, dk)
     return _reached(mask, di, dj, dk - 1)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def gather(field_flat, idx, w, m):
-    """Σ_q w_q field[idx_q] over the first m nodes."""
-    total = 0.0
-    for q in range(m):
-        total += w[q] * field_flat[idx[q]]
-    return total
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -259,17 +227,6 @@ def interior_cells(kappa, ax, ay, az):
                                 good = False
                 ok[i, j, k] = good
     return ok
-
-
-@njit(cache=True, error_model="numpy")
-def plain_weights(x, lattice, lo, inv_h, shape, idx, w):
-    """The eight trilinear nodes and weights of a lattice around x, with no wall checks (the
-    weights of interior cells, `gather_plain` and the deposits there)."""
-    s0, s1, s2, _, _, _ = grid_coordinates(x[0], x[1], x[2], lo, inv_h, shape)
-    i0, j0, k0, fx, fy, fz, sy, sz = plain_corner(s0, s1, s2, lattice, shape)
-    for q in range(8):
-        idx[q], w[q] = trilinear_node(q, i0, j0, k0, fx, fy, fz, sy, sz)
-    return 8
 
 
 @njit(cache=True, inline="always", error_model="numpy")

@@ -284,6 +284,7 @@ class ParticlePhase:
         self.reach = reach_masks(self.kappa, *self.aperture)
         self.interior = interior_cells(self.kappa, *self.aperture)
         self.free_block = facet_free_blocks(cells.facet_ptr, self.kappa)
+        self.everywhere = np.ones(self.kappa.shape, dtype=np.bool_)  # case 1a unrestricted (or not used)
         self.box_kind = np.full((3, 2), BOX_WALL, dtype=np.int64)
         names = {"wall": BOX_WALL, "open": BOX_OPEN, "periodic": BOX_PERIODIC}
         for face, kind in settings.box_faces.items():
@@ -406,8 +407,8 @@ class ParticlePhase:
         """One parcel step (drag and body force, A_coll, move, walls); returns parcels that left."""
         stress = self.settings.stress
         field = stress.cell_field(eps_s)
-        rebound = (self.wall_supported_packs(field > 0, gravity) if stress.model_id == GARG and stress.wall_supported
-                   else np.ones(self.kappa.shape, dtype=np.bool_))
+        limited = stress.model_id == GARG and stress.case_1a and stress.wall_supported
+        rebound = self.wall_supported_packs(field > 0, gravity) if limited else self.everywhere
         packs = [_pack_faces(u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d]),
                              self.box_kind[d, 0] == BOX_PERIODIC) for d in range(3)]
         pack_c = _pack_cells(eps_s, v_s)

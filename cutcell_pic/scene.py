@@ -136,10 +136,17 @@ class Scene:
             raise ParcelError("seeded parcels outside the fluid")
         return cells, gas, MPPIC(gas, phase, parcels, parcel_cfl=self.parcel_cfl, seed=self.seed), parcels
 
-    def pressure_tap_weights(self, cells) -> tuple[np.ndarray, np.ndarray]:
-        """Weights (each summing to one) of the cell pressures averaged at the low and the high tap."""
+    def pressure_drop_weights(self, cells) -> tuple[np.ndarray, float]:
+        """(w, head): the monitored pressure drop is Σ w p − head [Pa].
+
+        Each tap averages the cell pressures with fluid-volume weights (`pressure_taps`).  With the
+        default taps (the lowest and the highest fluid layer along gravity) each layer's pressure
+        is carried linearly out to its box face, p_face = (3 p_0 − p_1)/2 where the next layer
+        inward holds fluid, and the gas's own head ρ_g |g| H between the two faces is taken off:
+        what is left is the weight the gas carries, to set against the buoyant bed weight per area
+        (the cell-centre layers miss the solids in the lowest half cell, ~2 %)."""
         g = np.asarray(self.gravity, dtype=float)
-        down = g / np.linalg.norm(g) if np.any(g) else np.array([1.0, 0.0, 0.0])  # as `_end_layers` orders them
+        down = g / np.linalg.norm(g) if np.any(g) else np.array([1.0, 0.0, 0.0])  # as `end_layers` orders them
         taps = self.pressure_taps if self.pressure_taps is not None else self._end_layer_centres(cells)
         half = 0.5 * float(np.abs(down) @ np.asarray(self.grid.spacing))
         volume = cells.fluid_volume.ravel()
@@ -152,17 +159,28 @@ class Scene:
             if w.sum() <= 0:
                 raise BoundaryError(f"the pressure tap at {tuple(point)} lies in no fluid cell")
             weights.append((w / w.sum()).reshape(cells.volume_fraction.shape))
-        return weights[0], weights[1]
+        low, high = weights
+        if self.pressure_taps is not None or not np.any(g):
+            return low - high, 0.0
+        axis, first, last = self.end_layers(cells)
+        inward = 1 if first < last else -1
+        total = np.zeros(low.shape)
+        for w, step, sign in ((low, inward, 1.0), (high, -inward, -1.0)):
+            # Σ w (3 p − p_inner)/2 where the next cell inward holds fluid, Σ w p elsewhere
+            carried = w * np.roll(cells.volume_fraction > 0, -step, axis=axis)
+            total += sign * (w + 0.5 * carried - 0.5 * np.roll(carried, step, axis=axis))
+        height = (abs(last - first) + 1) * cells.grid.spacing[axis]
+        return total, self.gas.density * float(np.linalg.norm(g)) * height
 
     def bed_cross_section(self, cells) -> float:
         """The area [m²] that carries the bed's weight: ``cross_section``, or the lowest fluid layer's
         fluid volume over its thickness (its open section where the layer is a prism)."""
         if self.cross_section is not None:
             return float(self.cross_section)
-        axis, low, _ = self._end_layers(cells)
+        axis, low, _ = self.end_layers(cells)
         return float(np.take(cells.fluid_volume, low, axis=axis).sum() / cells.grid.spacing[axis])
 
-    def _end_layers(self, cells):
+    def end_layers(self, cells):
         """(axis of gravity, lowest and highest fluid layer index along it)."""
         axis = int(np.argmax(np.abs(self.gravity)))
         fluid = cells.volume_fraction > 0
@@ -171,7 +189,7 @@ class Scene:
         return axis, int(low), int(high)
 
     def _end_layer_centres(self, cells):
-        axis, low, high = self._end_layers(cells)
+        axis, low, high = self.end_layers(cells)
         centre = 0.5 * (np.asarray(self.grid.lo) + np.asarray(self.grid.hi))
         points = []
         for layer in (low, high):

@@ -42,13 +42,7 @@ class Simulation:
         self.progress = sys.stderr.isatty() if progress is None else progress
         self.cells, self.gas, self.mppic, self.parcels = scene.build()
         self.state = self.mppic.initial_state() if self.mppic else self.gas.initial_state()
-        self.tap_low, self.tap_high = scene.pressure_tap_weights(self.cells)
-        self._face_taps = None
-        if scene.pressure_taps is None and np.any(scene.gravity):  # default taps: the end layers along gravity
-            axis, low, high = scene._end_layers(self.cells)
-            inward = 1 if low < high else -1
-            height = (abs(high - low) + 1) * self.cells.grid.spacing[axis]
-            self._face_taps = (axis, inward, scene.gas.density * float(np.linalg.norm(scene.gravity)) * height)
+        self.tap_weights, self.tap_head = scene.pressure_drop_weights(self.cells)
         self.mass_out = 0.0
         self.next_output = 0.0
         self.output_index = 0
@@ -63,22 +57,8 @@ class Simulation:
         return float(buoyant.sum() * np.linalg.norm(self.scene.gravity) / self.scene.bed_cross_section(self.cells))
 
     def pressure_drop(self) -> float:
-        """Low tap minus high tap [Pa].  With the default taps (the lowest and the highest fluid layer
-        along gravity) each layer's pressure is carried linearly out to its box face,
-        p_face = (3 p_0 − p_1)/2, and the gas's own head ρ_g |g| H between the two faces is taken
-        off: what is left is the weight the gas carries, the number to set against the buoyant bed
-        weight per area (the cell-centre layers miss the solids in the lowest half cell, ~2 %)."""
-        p = self.state.p
-        if self._face_taps is None:
-            return float(np.sum(self.tap_low * p) - np.sum(self.tap_high * p))
-        axis, inward, head = self._face_taps
-        fluid = self.cells.volume_fraction > 0
-        ends = []
-        for weights, step in ((self.tap_low, inward), (self.tap_high, -inward)):
-            inner = np.roll(p, -step, axis=axis)  # the next layer inward, at each tap cell
-            has_inner = np.roll(fluid, -step, axis=axis)
-            ends.append(float(np.sum(weights * np.where(has_inner, 1.5 * p - 0.5 * inner, p))))
-        return ends[0] - ends[1] - head
+        """The monitored pressure drop [Pa] (`Scene.pressure_drop_weights`)."""
+        return float(np.sum(self.tap_weights * self.state.p) - self.tap_head)
 
     # ---------------------------------------------------------------------- the loop
     def run(self, t_end: float | None = None, restart: str | None = None) -> dict:
@@ -172,13 +152,13 @@ class Simulation:
             return
         snapshot_png(os.path.join(self.out_dir, "final.png"), self.cells, self.state, eps_s, self.parcels,
                      title=f"{self.scene.name}  t = {self.state.time:.3f} s", gravity=self.scene.gravity)
-        rows = _read_monitors(os.path.join(self.out_dir, "monitors.csv"))
+        rows = read_monitors(os.path.join(self.out_dir, "monitors.csv"))
         if len(rows["time"]):
             plot_pressure_drop(os.path.join(self.out_dir, "pressure_drop.png"), rows["time"], rows["pressure_drop"],
                                self.bed_weight_per_area(), title=self.scene.name)
 
     def _summary(self, status, message, steps0, parcel_steps):
-        rows = _read_monitors(os.path.join(self.out_dir, "monitors.csv"))
+        rows = read_monitors(os.path.join(self.out_dir, "monitors.csv"))
         t = rows["time"]
         second_half = t >= 0.5 * t[-1] if len(t) else np.zeros(0, bool)
         dp_avg = float(np.average(rows["pressure_drop"][second_half], weights=rows["dt"][second_half])) \
@@ -251,7 +231,8 @@ class Simulation:
         self.gas.reset_factorizations()
 
 
-def _read_monitors(path):
+def read_monitors(path) -> dict:
+    """The columns of a run's monitors.csv as float arrays (`MONITOR_COLUMNS`)."""
     with open(path) as f:
         rows = list(csv.DictReader(f))
     return {key: np.array([float(r[key]) for r in rows]) for key in MONITOR_COLUMNS}

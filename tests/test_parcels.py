@@ -22,13 +22,11 @@ from scipy.spatial.transform import Rotation
 
 import cutcell_pic as cp
 from cutcell_pic.drag import DRAG_LAWS, drag_law_id, drag_per_volume
-from cutcell_pic import interpolate
-from cutcell_pic.interpolate import gather, lattice_weights, locate, reach_masks
+from cutcell_pic.interpolate import grid_coordinates, plain_corner, reach_masks, trilinear_node, wall_stencil
 from cutcell_pic.particles import ParcelError, Parcels, ParticlePhase, ParticleSettings, points_in_fluid, seed_parcels
 from cutcell_pic.stress import STRESS_MODELS, StressModel
 from cutcell_pic.walls import PARCEL_ACTIVE
 
-plain_weights = getattr(interpolate, "plain_weights", None)  # the interior fast path, where the kernels have one
 GEOMETRIES = Path(__file__).resolve().parent.parent / "geometries"
 G = 9.81
 RHO_G, MU_AIR = 1.2, 1.8e-5
@@ -419,20 +417,31 @@ def lattice_nodes(grid, lattice):
 
 
 class Weights:
+    """The interpolation weights the parcel kernels use, one lattice at a time: `wall_stencil` (the
+    path of cells next to walls, which checks every node) and `plain` (the eight trilinear nodes of
+    interior cells)."""
+
     def __init__(self, cells):
         self.cells = cells
         grid = cells.grid
         self.lo, self.inv_h, self.shape = np.asarray(grid.lo), 1.0 / np.asarray(grid.spacing), np.asarray(grid.shape)
         self.kappa, self.aperture = cells.volume_fraction, cells.area_fraction
         self.reach = reach_masks(self.kappa, *self.aperture)
-        self.idx, self.w = np.empty(8, dtype=np.int64), np.empty(8)
+        self.idx, self.w, self.m = np.empty(32, dtype=np.int64), np.empty(32), np.empty(4, dtype=np.int64)
 
     def __call__(self, x, lattice):
-        cell = locate(x, self.lo, self.inv_h, self.shape)
-        ap = self.aperture[0] if lattice < 0 else self.aperture[lattice]
-        m = lattice_weights(x, lattice, self.lo, self.inv_h, self.shape, self.kappa, ap, self.reach, cell, self.idx,
-                            self.w)
-        return self.idx[:m].copy(), self.w[:m].copy()
+        s0, s1, s2, ci, cj, ck = grid_coordinates(x[0], x[1], x[2], self.lo, self.inv_h, self.shape)
+        wall_stencil(s0, s1, s2, ci, cj, ck, self.shape, self.kappa, *self.aperture, self.reach[ci, cj, ck],
+                     self.idx, self.w, self.m)
+        row = lattice + 1  # row 0: cell centres, 1 + d: the d-faces
+        nodes = slice(8 * row, 8 * row + self.m[row])
+        return self.idx[nodes].copy(), self.w[nodes].copy()
+
+    def plain(self, x, lattice):
+        s0, s1, s2, _, _, _ = grid_coordinates(x[0], x[1], x[2], self.lo, self.inv_h, self.shape)
+        corner = plain_corner(s0, s1, s2, lattice, self.shape)
+        nodes = [trilinear_node(q, *corner) for q in range(8)]
+        return np.array([n for n, _ in nodes]), np.array([wq for _, wq in nodes])
 
 
 @functools.lru_cache(maxsize=None)
@@ -465,13 +474,11 @@ def test_interpolation_is_exact_for_linear_fields_in_regular_regions():
             idx, w = weights(x, lattice)
             assert len(idx) == 8
             scale = abs(a) + np.abs(b) @ np.abs(x)
-            assert abs(gather(flat, idx, w, len(idx)) - (a + b @ x)) <= 1e-12 * scale
-            if plain_weights is not None:  # the fast path the kernels take in interior cells: same nodes and weights
-                pidx, pw = np.empty(8, dtype=np.int64), np.empty(8)
-                plain_weights(x, lattice, weights.lo, weights.inv_h, weights.shape, pidx, pw)
-                order, porder = np.argsort(idx), np.argsort(pidx)
-                np.testing.assert_array_equal(idx[order], pidx[porder])
-                np.testing.assert_allclose(w[order], pw[porder], rtol=0, atol=1e-15)
+            assert abs(w @ flat[idx] - (a + b @ x)) <= 1e-12 * scale
+            pidx, pw = weights.plain(x, lattice)  # the path the kernels take in interior cells: same nodes, weights
+            order, porder = np.argsort(idx), np.argsort(pidx)
+            np.testing.assert_array_equal(idx[order], pidx[porder])
+            np.testing.assert_allclose(w[order], pw[porder], rtol=0, atol=1e-15)
 
 
 @pytest.mark.parametrize("threshold", [0.0, 0.5])
