@@ -316,6 +316,7 @@ class ParticlePhase:
         fluid = self.target >= 0
         group = np.bincount(self.target[fluid], weights=cells.fluid_volume.ravel()[fluid], minlength=grid.n_cells)
         self.group_fluid = np.where(fluid, group[np.maximum(self.target, 0)], 0.0)
+        self.drag_pools = [_drag_pool(self.target, self.face_volume[d], d, "xyz"[d] in periodic) for d in range(3)]
 
     def inject(self, parcels: Parcels, dt: float, rng) -> int:
         """Add the parcels the inlets deliver during ``dt`` (fractional parcels carry over)."""
@@ -385,7 +386,9 @@ class ParticlePhase:
         Returns (eps_s, v_s (nx,ny,nz,3), beta (3 face arrays), beta_vs (3 face arrays)).
         Σ_cells ε_s κV = Σ_parcels V_p to round-off: weights are renormalized over fluid cells,
         small cells hand their share to their merge target, a cut cell filled beyond ε_s = 1 passes
-        its excess to its open neighbours, and no cell is clipped.
+        its excess to its open neighbours, and no cell is clipped.  The drag of a merged group is
+        pooled too (`_pool_drag`): a sliver face no parcel reaches would otherwise leave its gas
+        without drag, free to race ahead of the bed's gas (and to shrink the time step).
         """
         cell_sums, face_sums = _deposit(parcels.position, parcels.velocity, parcels.volume, parcels.drag,
                                         parcels.status, self.lo, self.inv_h, self.shape, self.kappa,
@@ -397,7 +400,7 @@ class ParticlePhase:
                                       self.grid.face_areas, 1.0)
         beta, beta_vs = [], []
         for d in range(3):
-            b, bv = _face_fields(face_sums[d], self.inv_face_volume[d].ravel())
+            b, bv = _face_fields(_pool_drag(face_sums[d], self.drag_pools[d]), self.inv_face_volume[d].ravel())
             beta.append(b.reshape(self.aperture[d].shape))
             beta_vs.append(bv.reshape(self.aperture[d].shape))
         return eps_s, v_s, beta, beta_vs
@@ -515,6 +518,53 @@ def _pack_cells(eps_s, v_s):
         out[c, 0] = eps_flat[c]
         for d in range(3):
             out[c, 1 + d] = v_flat[c, d]
+    return out
+
+
+def _drag_pool(target, face_volume, d, periodic):
+    """The half faces of the cells in merged small-cell groups along axis d, for `_pool_drag`.
+
+    Each d-face is split between its two cells, half each (a box-end face wholly to its cell;
+    on a periodic axis the two end faces are one face and stay half each).  Returns None when
+    no cell is merged, else (flat face index, share s, group id, keep, s V_f / Q_g) with Q_g the
+    group's Σ s V_f and ``keep`` the share of each face not pooled.
+    """
+    shape = face_volume.shape[:d] + (face_volume.shape[d] - 1,) + face_volume.shape[d + 1:]
+    cell = np.arange(target.size)
+    merged_groups = np.unique(target[(target >= 0) & (target != cell)])
+    if not len(merged_groups):
+        return None
+    pooled = np.flatnonzero(np.isin(target, merged_groups))
+    ijk = np.unravel_index(pooled, shape)
+    faces, shares, groups = [], [], []
+    for side in (0, 1):
+        f = list(ijk)
+        f[d] = ijk[d] + side
+        end = (f[d] == 0) | (f[d] == shape[d])
+        faces.append(np.ravel_multi_index(tuple(f), face_volume.shape))
+        shares.append(np.where(end & (not periodic), 1.0, 0.5))
+        groups.append(target[pooled])
+    faces, shares, groups = np.concatenate(faces), np.concatenate(shares), np.concatenate(groups)
+    _, group_id = np.unique(groups, return_inverse=True)
+    sv = shares * face_volume.ravel()[faces]
+    q = np.bincount(group_id, weights=sv)
+    keep = 1.0 - np.bincount(faces, weights=shares, minlength=face_volume.size)
+    return faces, shares, group_id, keep, np.where(q[group_id] > 0, sv / np.where(q[group_id] > 0, q[group_id], 1.0), 0.0)
+
+
+def _pool_drag(face_sums, pool):
+    """Face sums (Σ w β̃ V_p, Σ w β̃ V_p v_d) with each merged group's half faces pooled.
+
+    The group's amount P_g = Σ s A_f over its half faces is handed back in proportion to their
+    control volumes, A'_f = keep_f A_f + Σ_halves s V_f P_g / Q_g: β is uniform over a group, as
+    ε_s is, and Σ_f A'_f = Σ_f A_f (the gas still gets all the drag the parcels feel)."""
+    if pool is None:
+        return face_sums
+    faces, shares, group_id, keep, fraction = pool
+    out = face_sums * keep[:, None]
+    for c in range(face_sums.shape[1]):
+        total = np.bincount(group_id, weights=shares * face_sums[faces, c])
+        out[:, c] += np.bincount(faces, weights=fraction * total[group_id], minlength=len(out))
     return out
 
 

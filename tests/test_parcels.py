@@ -406,6 +406,30 @@ def test_deposit_conserves_drag(name, threshold):
         assert abs(float((beta_vs[d] * phase.face_volume[d]).sum()) - coef @ parcels.velocity[:, d]) <= 1e-12 * scale
 
 
+def test_merged_sliver_cells_get_their_groups_drag():
+    """A wall 0.02 cells past a grid plane leaves a layer of slivers (κ = 0.02) merged into the layer
+    below.  Parcels fill only x < 5h, so none of their weights reach the slivers' y-faces: the gas
+    there would see no drag (and race the bed's gas).  Pooled over the merged groups, each sliver
+    y-face carries exactly the β of the y-face beside it in its target's cell (1e-12), and the
+    total is still Σ β̃_p V_p (1e-12)."""
+    n, h = 8, 1e-3
+    box = trimesh.creation.box(extents=(6.02 * h, 2 * n * h, 2 * n * h))
+    box.apply_translation((3.01 * h, 0.5 * n * h, 0.5 * n * h))
+    geom = cp.surface_geometry(box.vertices, box.faces)
+    cells = cp.cut_cells(cp.Grid((0, 0, 0), (n * h,) * 3, (n, n, n)), geom)
+    assert cells.volume_fraction[6, 3, 3] == pytest.approx(0.02, rel=1e-9)
+    rng = np.random.default_rng(4)
+    pos = rng.uniform((0.2 * h, 0.2 * h, 0.2 * h), (5 * h, (n - 0.2) * h, (n - 0.2) * h), (4000, 3))
+    parcels = Parcels(pos, np.zeros((4000, 3)), 1e-4, 2500.0, 1.0)
+    parcels.drag[:] = rng.uniform(1e3, 1e5, len(parcels))
+    phase = ParticlePhase(cells, geom)
+    _, _, beta, _ = phase.deposit(parcels)
+    sliver, beside = beta[1][6, 2:-2, 2:-2], beta[1][5, 2:-2, 2:-2]
+    assert sliver.min() > 0.1 * beside.mean()
+    np.testing.assert_allclose(sliver, beside, rtol=1e-12)
+    assert float((beta[1] * phase.face_volume[1]).sum()) == pytest.approx((parcels.drag * parcels.volume).sum(), rel=1e-12)
+
+
 # ---------------------------------------------------------------------------------------------
 # 4. interpolation weights
 # ---------------------------------------------------------------------------------------------
