@@ -297,6 +297,12 @@ class ParticlePhase:
             from .boundary import resolve_facets
 
             self.outlet_facet = resolve_facets(geom, settings.outlet_facets)
+        # cells an outlet cuts: the solids there leave freely, so they hold no stress (see `advance`)
+        per_cell = np.diff(cells.facet_ptr)
+        owner = np.repeat(np.arange(grid.n_cells), per_cell)
+        self.outlet_cell = np.zeros(grid.n_cells, dtype=bool)
+        self.outlet_cell[owner[self.outlet_facet[cells.facet_index]]] = True
+        self.outlet_cell = self.outlet_cell.reshape(grid.shape)
         self._inlet_carry = np.zeros(len(settings.inlets))
         for inlet in settings.inlets:
             if inlet.weight < 1.0:
@@ -409,7 +415,13 @@ class ParticlePhase:
                 gravity) -> int:
         """One parcel step (drag and body force, A_coll, move, walls); returns parcels that left."""
         stress = self.settings.stress
-        field = stress.cell_field(eps_s)
+        # an outlet is an opening, not a floor: its cells are stress-free (χ = 0, τ = 0), so the
+        # field falls towards it and the models let the solids above flow out (with the field
+        # taken through the outlet facets as through any wall, a packed outlet cell stood on
+        # them and Garg's rules rebounded every parcel above it: the hopper never discharged);
+        # past (1 + ε_cp)/2 an outlet cell holds stress again, or the solids pouring in overfill it
+        free = self.outlet_cell & (eps_s < 0.5 * (1.0 + stress.eps_cp))
+        field = np.where(free, 0.0, stress.cell_field(eps_s))
         limited = stress.model_id == GARG and stress.case_1a and stress.wall_supported
         rebound = self.wall_supported_packs(field > 0, gravity) if limited else self.everywhere
         packs = [_pack_faces(u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d]),

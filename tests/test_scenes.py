@@ -84,12 +84,14 @@ def test_tube_bed_keeps_parcels_out_of_the_tube(tmp_path):
 def test_hopper_reports_its_discharge_against_beverloo(tmp_path):
     """2 cm cells (the outlet two cells across), 0.4 s: parcels leave, the held mass never rises and
     falls by exactly the mass counted out (`run_scene`), and summary.json carries the discharge rate
-    beside Beverloo's W = C ρ_b √g (D_o − k d_p)^{5/2} = 0.58 · 1450 · √9.81 · (0.04 − 1.4 · 0.002)^{5/2}.
-    (The rate is far below Beverloo's on this grid and on the 1 cm one, see README: no band is
-    asserted.)"""
-    sim, summary, rows = run_scene("hopper", tmp_path, 0.4, cell=0.02, parcels_per_cell=4)
+    beside Beverloo's W = C ρ_b √g (D_o − k d_p)^{5/2} = 0.58 · 1450 · √9.81 · (0.04 − 1.4 · 0.002)^{5/2}
+    = 0.70 kg/s.  The mean rate over 0.2–0.4 s must lie within 40 % of it: the model has neither wall
+    nor inter-particle friction (which Beverloo's C carries), and the outlet is two cells across, so
+    only the order and the regime can be asked for; measured 0.90 ×.  Before the outlet cells were
+    made stress-free the pack stood on the outlet: 0 kg/s."""
+    sim, summary, rows = run_scene("hopper", tmp_path, 0.4, cell=0.02, parcels_per_cell=6)
     assert np.all(np.diff(rows["parcels"]) <= 0)
     assert np.all(np.diff(rows["solids_mass_out"]) >= 0) and summary["solids_mass_out"] > 0
     beverloo = 0.58 * 0.58 * 2500.0 * np.sqrt(9.81) * (0.04 - 1.4 * 0.002) ** 2.5
     assert summary["references"]["beverloo_discharge_rate"] == pytest.approx(beverloo, rel=1e-12)
-    assert summary["solids_outflow_rate"] > 0
+    assert 0.6 * beverloo <= summary["solids_outflow_rate"] <= 1.4 * beverloo
