@@ -1,8 +1,9 @@
 """Throughput of the whole particle phase: parcel-steps per second at 10⁴, 10⁵ and 10⁶ parcels.
 
-One step = deposition (ε_s, v_s, drag to the faces) + interpolation, implicit drag, Garg's
-frictional correction, the move and the facet/box wall collisions — everything the parcels cost
-in an MPPIC step except the gas solve.  Two scenes: a box (no cut cells) and the conical hopper
+One step = interpolation, implicit drag, Garg's frictional correction, the move and the facet/box
+wall collisions (`ParticlePhase.advance`, which scatters each moved parcel at its new position) +
+the deposited fields (ε_s, v_s, drag to the faces: ``deposit(parcels, appended=0)``) — everything
+the parcels cost in an MPPIC step except the gas solve, in `MPPIC.step`'s order.  Two scenes: a box (no cut cells) and the conical hopper
 (geometries/hopper.stl, parcels against cut walls).  One core (NUMBA_NUM_THREADS=1, the process
 pinned to one CPU), after JIT warm-up, parcels sorted by cell once before timing; the gas is at
 rest with hydrostatic pressure.  Wall-clock and CPU (process) seconds are both recorded: on a
@@ -61,16 +62,17 @@ def measure(name, n_parcels, steps):
     dt = 2e-4
     eps_s, v_s, _, _ = phase.deposit(parcels)
     phase.advance(parcels, dt, u, p, eps_s, v_s, 1.2, 1.8e-5, (0, 0, -9.81))  # warm-up / JIT
-    wall = np.zeros(2)  # deposit, advance
+    eps_s, v_s, _, _ = phase.deposit(parcels, appended=0)
+    wall = np.zeros(2)  # deposit (the fields from the advance's sums), advance
     cpu = np.zeros(2)
     for _ in range(steps):
         w0, c0 = time.perf_counter(), time.process_time()
-        eps_s, v_s, _, _ = phase.deposit(parcels)
-        w1, c1 = time.perf_counter(), time.process_time()
         phase.advance(parcels, dt, u, p, eps_s, v_s, 1.2, 1.8e-5, (0, 0, -9.81))
+        w1, c1 = time.perf_counter(), time.process_time()
+        eps_s, v_s, _, _ = phase.deposit(parcels, appended=0)
         w2, c2 = time.perf_counter(), time.process_time()
-        wall += (w1 - w0, w2 - w1)
-        cpu += (c1 - c0, c2 - c1)
+        wall += (w2 - w1, w1 - w0)
+        cpu += (c2 - c1, c1 - c0)
     n = len(parcels)
     return {"scene": name, "parcels": n, "cells": grid.n_cells, "steps": steps,
             "seconds_per_step": wall.sum() / steps, "cpu_seconds_per_step": cpu.sum() / steps,

@@ -50,8 +50,9 @@ class MPPIC:
         eps_s = self.deposit()[0]
         return self.gas.initial_state(eps_g=np.clip(1.0 - eps_s, MIN_GAS_FRACTION, 1.0), **kwargs)
 
-    def deposit(self):
-        eps_s, v_s, beta, beta_vs = self.particles.deposit(self.parcels)
+    def deposit(self, appended: int | None = None):
+        """The fields of the parcels (`ParticlePhase.deposit`; ``appended``: complete the last advance's sums)."""
+        eps_s, v_s, beta, beta_vs = self.particles.deposit(self.parcels, appended)
         with np.errstate(invalid="ignore", divide="ignore"):
             v_face = [np.where(b > 0, bv / np.where(b > 0, b, 1.0), 0.0) for b, bv in zip(beta, beta_vs)]
         self.fields = (eps_s, v_s, beta, v_face)
@@ -78,7 +79,7 @@ class MPPIC:
         if left:
             self.parcels.compact()
         added = self.particles.inject(self.parcels, dt, self.rng)
-        self.deposit()
+        self.deposit(appended=added)  # the advance scattered the parcels it moved
         info["parcels_added"] = added
         info["parcels_left"] = left
         info["max_solids_fraction"] = float(self.fields[0].max()) if self.fields[0].size else 0.0

@@ -3,8 +3,8 @@
 A point sees the 2×2×2 nodes of a lattice around it: cell centres (ε_g, v_s, ε_s) or the d-faces
 (velocity component d, ∂p/∂x_d, ∇τ_d).  A node counts only when it holds fluid (κ > 0 for a
 cell, open area > 0 for a face) and its cell — for a face, one of its two cells — is reachable
-from the point's own cell through open faces inside the 3×3×3 block around it (``reach`` bit
-masks, precomputed once).  The weights of the nodes that count are renormalized to sum to one,
+from the point's own cell through open faces inside the 3×3×3 block around it (`reach_masks`);
+`node_masks` holds both tests as one bit per node and cell, precomputed once.  The weights of the nodes that count are renormalized to sum to one,
 so the interpolation is exact for linear fields wherever all eight nodes count (regular regions),
 and the same weights deposit parcel quantities back (conservative to round-off).
 
@@ -126,14 +126,50 @@ def trilinear_node(q, i0, j0, k0, fx, fy, fz, sy, sz):
     return ((i0 + a) * sy + j0 + b) * sz + k0 + c, wa * wb * wc
 
 
+@njit(cache=True, error_model="numpy")
+def node_masks(kappa, ax, ay, az):
+    """Per cell and lattice r (0: the cell centres, 1 + d: the d-faces), the 27-bit mask of the nodes
+    that count for a point in the cell: bit (di+1)·9 + (dj+1)·3 + (dk+1) is set for the node at offset
+    (di, dj, dk) from the cell (on the d-faces offset 0 along d is the cell's low face).
+
+    A node counts when it holds fluid (κ > 0 for a cell, open area > 0 for a face) and its cell — for
+    a face, one of its two cells — is reached through open faces (`reach_masks`).  Precomputed once
+    so that `wall_stencil` tests a bit instead of the fields and the reach of every node.
+    """
+    nx, ny, nz = kappa.shape
+    reach = reach_masks(kappa, ax, ay, az)
+    out = np.zeros((nx, ny, nz, 4), dtype=np.int64)
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                mask = reach[i, j, k]
+                for di in range(-1, 2):
+                    for dj in range(-1, 2):
+                        for dk in range(-1, 2):
+                            bit = 1 << ((di + 1) * 9 + (dj + 1) * 3 + (dk + 1))
+                            a, b, c = i + di, j + dj, k + dk
+                            if a < 0 or b < 0 or c < 0 or a > nx or b > ny or c > nz:
+                                continue
+                            inside = a < nx and b < ny and c < nz
+                            if inside and kappa[a, b, c] > 0.0 and _reached(mask, di, dj, dk):
+                                out[i, j, k, 0] |= bit
+                            if b < ny and c < nz and ax[a, b, c] > 0.0 and _face_reached(mask, 0, di, dj, dk):
+                                out[i, j, k, 1] |= bit
+                            if a < nx and c < nz and ay[a, b, c] > 0.0 and _face_reached(mask, 1, di, dj, dk):
+                                out[i, j, k, 2] |= bit
+                            if a < nx and b < ny and az[a, b, c] > 0.0 and _face_reached(mask, 2, di, dj, dk):
+                                out[i, j, k, 3] |= bit
+    return out
+
+
 @njit(cache=True, inline="always", error_model="numpy")
-def _wall_weights(s0, s1, s2, lattice, shape, holder, mask, ci, cj, ck, idx, w, base):
+def _wall_weights(s0, s1, s2, lattice, shape, bits, ci, cj, ck, idx, w, base):
     """The nodes of a lattice around the point at node coordinates (s0, s1, s2) that count, into
     idx/w[base:]; returns their number.
 
-    A node counts when it holds fluid (``holder`` > 0: κ for the cell centres, the open area for
-    the faces) and is reached from the point's cell (ci, cj, ck), whose reach bit mask is
-    ``mask``.  The trilinear weights of the nodes that count are renormalized to sum to one.
+    ``bits``: the `node_masks` entry of the point's cell (ci, cj, ck) for this lattice.  The
+    trilinear weights of the nodes that count are renormalized to sum to one.  The node offsets
+    from the cell lie in −1 … 1 (0 … 1 along d on the d-faces): `_axis_nodes` clamps at the box.
     """
     sx = shape[0] + (1 if lattice == 0 else 0)
     sy = shape[1] + (1 if lattice == 1 else 0)
@@ -144,27 +180,19 @@ def _wall_weights(s0, s1, s2, lattice, shape, holder, mask, ci, cj, ck, idx, w, 
     total = 0.0
     m = base
     for a in range(2):
-        ii = i0 + a
         wa = fx if a == 1 else 1.0 - fx
-        if ii >= sx or wa == 0.0:
+        if wa == 0.0:
             continue
         for b in range(2):
-            jj = j0 + b
             wb = fy if b == 1 else 1.0 - fy
-            if jj >= sy or wb == 0.0:
+            if wb == 0.0:
                 continue
             for c in range(2):
-                kk = k0 + c
                 wc = fz if c == 1 else 1.0 - fz
-                if kk >= sz or wc == 0.0 or not holder[ii, jj, kk] > 0.0:
+                bit = (i0 + a - ci + 1) * 9 + (j0 + b - cj + 1) * 3 + (k0 + c - ck + 1)
+                if wc == 0.0 or not (bits >> bit) & 1:
                     continue
-                if lattice < 0:
-                    ok = _reached(mask, ii - ci, jj - cj, kk - ck)
-                else:
-                    ok = _face_reached(mask, lattice, ii - ci, jj - cj, kk - ck)
-                if not ok:
-                    continue
-                idx[m] = (ii * sy + jj) * sz + kk
+                idx[m] = ((i0 + a) * sy + j0 + b) * sz + k0 + c
                 w[m] = wa * wb * wc
                 total += w[m]
                 m += 1
@@ -241,17 +269,17 @@ def gather_plain(pack, s0, s1, s2, lattice, shape):
 
 
 @njit(cache=True, error_model="numpy")
-def wall_stencil(s0, s1, s2, ci, cj, ck, shape, kappa, ax, ay, az, mask, idx, w, m):
+def wall_stencil(s0, s1, s2, ci, cj, ck, shape, nodes, idx, w, m):
     """Nodes and weights of the four lattices around the point s in a cell (ci, cj, ck) next to a
-    wall (reach mask ``mask``): row r fills idx/w[8r:8r + m[r]], r = 0 the cell centres, r = 1 + d
-    the d-faces (`_wall_weights`).  A point whose cell lattice has no node that counts falls back
-    to its own cell (weight one)."""
+    wall (``nodes``: the `node_masks`): row r fills idx/w[8r:8r + m[r]], r = 0 the cell centres,
+    r = 1 + d the d-faces (`_wall_weights`).  A point whose cell lattice has no node that counts
+    falls back to its own cell (weight one)."""
     c0, c1, c2 = s0 - 0.5, s1 - 0.5, s2 - 0.5
-    m[0] = _wall_weights(c0, c1, c2, -1, shape, kappa, mask, ci, cj, ck, idx, w, 0)
+    m[0] = _wall_weights(c0, c1, c2, -1, shape, nodes[ci, cj, ck, 0], ci, cj, ck, idx, w, 0)
     if m[0] == 0:
         idx[0] = (ci * shape[1] + cj) * shape[2] + ck
         w[0] = 1.0
         m[0] = 1
-    m[1] = _wall_weights(s0, c1, c2, 0, shape, ax, mask, ci, cj, ck, idx, w, 8)
-    m[2] = _wall_weights(c0, s1, c2, 1, shape, ay, mask, ci, cj, ck, idx, w, 16)
-    m[3] = _wall_weights(c0, c1, s2, 2, shape, az, mask, ci, cj, ck, idx, w, 24)
+    m[1] = _wall_weights(s0, c1, c2, 0, shape, nodes[ci, cj, ck, 1], ci, cj, ck, idx, w, 8)
+    m[2] = _wall_weights(c0, s1, c2, 1, shape, nodes[ci, cj, ck, 2], ci, cj, ck, idx, w, 16)
+    m[3] = _wall_weights(c0, c1, s2, 2, shape, nodes[ci, cj, ck, 3], ci, cj, ck, idx, w, 24)

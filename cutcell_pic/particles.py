@@ -10,7 +10,9 @@ V_p = weight · π d³ / 6.  One step, in the seed's order:
 4. wall BC: specular reflection off the facets crossed (`walls`).
 
 u_g, ∇p, ε_g, v_s and the stress gradient come from the grid by `interpolate`'s weights;
-`deposit` sends parcel volume, momentum and drag back with the same weights.
+`deposit` sends parcel volume, momentum and drag back with the same weights.  `advance` scatters
+each parcel at its new position as it moves it, so the deposition after a step
+(``deposit(parcels, appended=k)``) needs no second pass over the parcels.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from numba import njit
 from .cutcell import REGULAR, CutCells
 from .drag import drag_law_id, drag_per_volume
 from .errors import CutCellPicError
-from .interpolate import (gather_plain, gather_rows, grid_coordinates, interior_cells, plain_corner, reach_masks,
+from .interpolate import (gather_plain, gather_rows, grid_coordinates, interior_cells, node_masks, plain_corner,
                           trilinear_node, wall_stencil)
 from .stress import GARG, StressModel, corrected_component, stress_scale
 from .walls import (BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, count_crossings, facet_free_blocks,
@@ -281,10 +283,16 @@ class ParticlePhase:
         self.kappa = cells.volume_fraction
         self.fluid_volume = cells.fluid_volume
         self.aperture = cells.area_fraction
-        self.reach = reach_masks(self.kappa, *self.aperture)
+        self.nodes = node_masks(self.kappa, *self.aperture)
         self.interior = interior_cells(self.kappa, *self.aperture)
         self.free_block = facet_free_blocks(cells.facet_ptr, self.kappa)
         self.everywhere = np.ones(self.kappa.shape, dtype=np.bool_)  # case 1a unrestricted (or not used)
+        self._seats = {}  # gravity → the cells a pack can rest on (`wall_supported_packs`)
+        nx, ny, nz = grid.shape
+        # Σ w V_p, Σ w V_p v_p per cell and Σ w β̃ V_p, Σ w β̃ V_p v_p,d per d-face, filled by `advance` or `deposit`
+        self._sums = (np.zeros((nx * ny * nz, 4)), (np.zeros(((nx + 1) * ny * nz, 2)), np.zeros((nx * (ny + 1) * nz, 2)),
+                                                    np.zeros((nx * ny * (nz + 1), 2))))
+        self._advanced = False  # the sums hold the parcels the last advance moved
         self.box_kind = np.full((3, 2), BOX_WALL, dtype=np.int64)
         names = {"wall": BOX_WALL, "open": BOX_OPEN, "periodic": BOX_PERIODIC}
         for face, kind in settings.box_faces.items():
@@ -380,34 +388,52 @@ class ParticlePhase:
             bad = np.flatnonzero(~ok)
             raise ParcelError(f"{len(bad)} parcels lie outside the fluid, e.g. parcel {bad[0]} at {parcels.position[bad[0]]}")
 
-    def deposit(self, parcels: Parcels):
+    def deposit(self, parcels: Parcels, appended: int | None = None):
         """Backward estimation: ε_s and v_s per cell, drag coefficient β and β v_s per face.
 
         Returns (eps_s, v_s (nx,ny,nz,3), beta (3 face arrays), beta_vs (3 face arrays)).
         Σ_cells ε_s κV = Σ_parcels V_p to round-off: weights are renormalized over fluid cells,
         small cells hand their share to their merge target, a cut cell filled beyond ε_s = 1 passes
         its excess to its open neighbours, and no cell is clipped.  The drag of a merged group is
-        pooled too (`_pool_drag`): a sliver face no parcel reaches would otherwise leave its gas
+        pooled too (`_face_fields`): a sliver face no parcel reaches would otherwise leave its gas
         without drag, free to race ahead of the bed's gas (and to shrink the time step).
+
+        ``appended``: None scatters every parcel.  A count k takes the sums of the last `advance`,
+        which scattered the parcels it moved at their new positions, and adds the last k parcels
+        (appended since, e.g. by `inject`): the same fields, bit for bit, as ``deposit(parcels)``.
         """
-        cell_sums, face_sums = _deposit(parcels.position, parcels.velocity, parcels.volume, parcels.drag,
-                                        parcels.status, self.lo, self.inv_h, self.shape, self.kappa,
-                                        self.aperture[0], self.aperture[1], self.aperture[2], self.reach,
-                                        self.interior)
+        if appended is None:
+            self._clear_sums()
+            first = 0
+        elif self._advanced:
+            first = len(parcels) - appended
+        else:
+            raise ParcelError("deposit(parcels, appended) completes the sums of an advance, but none is pending")
+        self._advanced = False
+        cell_sums, face_sums = self._sums
+        _deposit(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.drag, parcels.status,
+                 first, self.lo, self.inv_h, self.shape, self.nodes, self.interior, cell_sums, face_sums)
         eps_s, v_s = _group_average(cell_sums, self.target, self.group_fluid)
         eps_s, v_s = _spread_overfull(eps_s.reshape(self.kappa.shape), v_s.reshape(self.kappa.shape + (3,)), self.kappa,
                                       self.fluid_volume, self.aperture[0], self.aperture[1], self.aperture[2],
                                       self.grid.face_areas, 1.0)
         beta, beta_vs = [], []
         for d in range(3):
-            b, bv = _face_fields(_pool_drag(face_sums[d], self.drag_pools[d]), self.inv_face_volume[d].ravel())
+            b, bv = _face_fields(face_sums[d], self.inv_face_volume[d].ravel(), *self.drag_pools[d])
             beta.append(b.reshape(self.aperture[d].shape))
             beta_vs.append(bv.reshape(self.aperture[d].shape))
         return eps_s, v_s, beta, beta_vs
 
+    def _clear_sums(self):
+        for sums in (self._sums[0], *self._sums[1]):
+            sums.fill(0.0)
+
     def advance(self, parcels: Parcels, dt: float, u_gas, p_gas, eps_s, v_s, rho_g: float, mu_g: float,
                 gravity) -> int:
-        """One parcel step (drag and body force, A_coll, move, walls); returns parcels that left."""
+        """One parcel step (drag and body force, A_coll, move, walls); returns parcels that left.
+
+        Each parcel that stays is scattered at its new position as it goes: ``deposit(parcels,
+        appended=k)`` then gives the new fields without another pass over the parcels."""
         stress = self.settings.stress
         field = stress.cell_field(eps_s)
         limited = stress.model_id == GARG and stress.case_1a and stress.wall_supported
@@ -418,28 +444,59 @@ class ParticlePhase:
         walls = (self.geom.triangles, self.geom.normals, self.outlet_facet, self.cells.facet_ptr,
                  self.cells.facet_index, self.hi, self.h, self.box_kind, float(self.settings.restitution_normal),
                  float(self.settings.restitution_tangential))
-        return _advance(parcels.position, parcels.velocity, parcels.diameter, parcels.density, parcels.drag,
-                        parcels.status, float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.aperture[0],
-                        self.aperture[1], self.aperture[2], self.reach, self.interior, self.free_block, packs[0],
-                        packs[1], packs[2], pack_c, self.drag_id, float(rho_g), float(mu_g),
-                        np.asarray(gravity, dtype=float), stress.parameters(), rebound, walls)
+        self._clear_sums()
+        n_left = _advance(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.density,
+                          parcels.drag, parcels.status, float(dt), self.lo, self.inv_h, self.shape, self.kappa,
+                          self.nodes, self.interior, self.free_block, packs[0], packs[1], packs[2], pack_c,
+                          self.drag_id, float(rho_g), float(mu_g), np.asarray(gravity, dtype=float),
+                          stress.parameters(), rebound, walls, *self._sums)
+        self._advanced = True
+        return n_left
 
     def wall_supported_packs(self, packed: np.ndarray, gravity) -> np.ndarray:
         """Cells in, or next to (26-neighbours), a pack that rests on a wall: a 26-connected group of
         packed cells with a cell against a wall that gravity pushes it on (a box wall on the low
         side along gravity, or a cut cell whose wall normal has a component along g)."""
-        from scipy import ndimage
+        g = tuple(float(v) for v in gravity)
+        seat = self._seats.get(g)
+        if seat is None:
+            seat = (self.cells.wall_area > 0) & (self.cells.wall_normal @ np.asarray(g) > 0)
+            for d in range(3):
+                side = 0 if g[d] < 0 else 1
+                if g[d] != 0.0 and self.box_kind[d, side] == BOX_WALL:
+                    seat[(slice(None),) * d + (0 if side == 0 else -1,)] = True
+            self._seats[g] = seat
+        return _held_packs(packed, seat)
 
-        cube = np.ones((3, 3, 3), dtype=bool)
-        g = np.asarray(gravity, dtype=float)
-        seat = (self.cells.wall_area > 0) & (self.cells.wall_normal @ g > 0)
-        for d in range(3):
-            side = 0 if g[d] < 0 else 1
-            if g[d] != 0.0 and self.box_kind[d, side] == BOX_WALL:
-                seat[(slice(None),) * d + (0 if side == 0 else -1,)] = True
-        labels, _ = ndimage.label(packed, structure=cube)
-        held = np.isin(labels, np.unique(labels[packed & seat]))  # labels of packed cells only: never 0
-        return ndimage.binary_dilation(held, structure=cube) if held.any() else held
+
+@njit(cache=True, error_model="numpy")
+def _held_packs(packed, seat):
+    """The packed cells 26-connected through packed cells to a packed ``seat`` cell, and their
+    26-neighbours (`ParticlePhase.wall_supported_packs`)."""
+    nx, ny, nz = packed.shape
+    held = np.zeros((nx, ny, nz), dtype=np.bool_)
+    stack = np.empty((nx * ny * nz, 3), dtype=np.int64)  # each cell is pushed at most once
+    top = 0
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if packed[i, j, k] and seat[i, j, k]:
+                    held[i, j, k] = True
+                    stack[top, 0], stack[top, 1], stack[top, 2] = i, j, k
+                    top += 1
+    out = np.zeros((nx, ny, nz), dtype=np.bool_)
+    while top > 0:
+        top -= 1
+        i, j, k = stack[top, 0], stack[top, 1], stack[top, 2]
+        for a in range(max(i - 1, 0), min(i + 2, nx)):
+            for b in range(max(j - 1, 0), min(j + 2, ny)):
+                for c in range(max(k - 1, 0), min(k + 2, nz)):
+                    out[a, b, c] = True
+                    if packed[a, b, c] and not held[a, b, c]:
+                        held[a, b, c] = True
+                        stack[top, 0], stack[top, 1], stack[top, 2] = a, b, c
+                        top += 1
+    return out
 
 
 @njit(cache=True, error_model="numpy")
@@ -522,18 +579,17 @@ def _pack_cells(eps_s, v_s):
 
 
 def _drag_pool(target, face_volume, d, periodic):
-    """The half faces of the cells in merged small-cell groups along axis d, for `_pool_drag`.
+    """The half faces of the cells in merged small-cell groups along axis d, for `_face_fields`.
 
     Each d-face is split between its two cells, half each (a box-end face wholly to its cell;
-    on a periodic axis the two end faces are one face and stay half each).  Returns None when
-    no cell is merged, else (flat face index, share s, group id, keep, s V_f / Q_g) with Q_g the
-    group's Σ s V_f and ``keep`` the share of each face not pooled.
+    on a periodic axis the two end faces are one face and stay half each).  Returns (flat face
+    index, share s, group id, s V_f / Q_g) per half face, with Q_g the group's Σ s V_f, and
+    ``keep`` per face, the share of the face not pooled (no half faces and keep = 1 when no cell
+    is merged).
     """
     shape = face_volume.shape[:d] + (face_volume.shape[d] - 1,) + face_volume.shape[d + 1:]
     cell = np.arange(target.size)
     merged_groups = np.unique(target[(target >= 0) & (target != cell)])
-    if not len(merged_groups):
-        return None
     pooled = np.flatnonzero(np.isin(target, merged_groups))
     ijk = np.unravel_index(pooled, shape)
     faces, shares, groups = [], [], []
@@ -549,34 +605,37 @@ def _drag_pool(target, face_volume, d, periodic):
     sv = shares * face_volume.ravel()[faces]
     q = np.bincount(group_id, weights=sv)
     keep = 1.0 - np.bincount(faces, weights=shares, minlength=face_volume.size)
-    return faces, shares, group_id, keep, np.where(q[group_id] > 0, sv / np.where(q[group_id] > 0, q[group_id], 1.0), 0.0)
+    fraction = np.where(q[group_id] > 0, sv / np.where(q[group_id] > 0, q[group_id], 1.0), 0.0)
+    return faces.astype(np.int64), shares.astype(float), group_id.astype(np.int64), fraction, keep
 
 
-def _pool_drag(face_sums, pool):
-    """Face sums (Σ w β̃ V_p, Σ w β̃ V_p v_d) with each merged group's half faces pooled.
+@njit(cache=True, error_model="numpy")
+def _face_fields(face_sums, inv_face_volume, faces, shares, group_id, fraction, keep):
+    """β = A'_0 / V_f and β v_s = A'_1 / V_f per face, from one axis's (faces, 2) sums
+    A = (Σ w β̃ V_p, Σ w β̃ V_p v_d) with each merged group's half faces pooled (`_drag_pool`).
 
     The group's amount P_g = Σ s A_f over its half faces is handed back in proportion to their
     control volumes, A'_f = keep_f A_f + Σ_halves s V_f P_g / Q_g: β is uniform over a group, as
     ε_s is, and Σ_f A'_f = Σ_f A_f (the gas still gets all the drag the parcels feel)."""
-    if pool is None:
-        return face_sums
-    faces, shares, group_id, keep, fraction = pool
-    out = face_sums * keep[:, None]
-    for c in range(face_sums.shape[1]):
-        total = np.bincount(group_id, weights=shares * face_sums[faces, c])
-        out[:, c] += np.bincount(faces, weights=fraction * total[group_id], minlength=len(out))
-    return out
-
-
-@njit(cache=True, error_model="numpy")
-def _face_fields(face_sums, inv_face_volume):
-    """β = Σ w β̃ V_p / V_f and β v_s = Σ w β̃ V_p v_p / V_f per face, from one axis's (faces, 2) sums."""
     n = face_sums.shape[0]
     beta = np.empty(n)
     beta_vs = np.empty(n)
+    if faces.size == 0:
+        for f in range(n):
+            beta[f] = face_sums[f, 0] * inv_face_volume[f]
+            beta_vs[f] = face_sums[f, 1] * inv_face_volume[f]
+        return beta, beta_vs
+    total = np.zeros((group_id.max() + 1, 2))
+    for q in range(faces.size):
+        for c in range(2):
+            total[group_id[q], c] += shares[q] * face_sums[faces[q], c]
+    handed = np.zeros((n, 2))
+    for q in range(faces.size):
+        for c in range(2):
+            handed[faces[q], c] += fraction[q] * total[group_id[q], c]
     for f in range(n):
-        beta[f] = face_sums[f, 0] * inv_face_volume[f]
-        beta_vs[f] = face_sums[f, 1] * inv_face_volume[f]
+        beta[f] = (face_sums[f, 0] * keep[f] + handed[f, 0]) * inv_face_volume[f]
+        beta_vs[f] = (face_sums[f, 1] * keep[f] + handed[f, 1]) * inv_face_volume[f]
     return beta, beta_vs
 
 
@@ -654,70 +713,85 @@ def _spread_overfull(eps_s, v_s, kappa, fluid_volume, ax, ay, az, face_areas, li
 
 
 @njit(cache=True, error_model="numpy")
-def _deposit(position, velocity, volume, drag, status, lo, inv_h, shape, kappa, ax, ay, az, reach, interior):
-    """Scatter the active parcels with their interpolation weights w (plain trilinear in interior
-    cells, `wall_stencil` elsewhere).
-
-    Returns cell_sums (cells, 4): Σ w V_p and Σ w V_p v_p; and per axis d, face_sums[d]
-    (d-faces, 2): Σ w β̃_p V_p and Σ w β̃_p V_p v_p,d.
-    """
-    nx, ny, nz = shape[0], shape[1], shape[2]
-    cell_sums = np.zeros((nx * ny * nz, 4))
-    face_sums = (np.zeros(((nx + 1) * ny * nz, 2)), np.zeros((nx * (ny + 1) * nz, 2)),
-                 np.zeros((nx * ny * (nz + 1), 2)))
+def _deposit(position, velocity, weight, diameter, drag, status, first, lo, inv_h, shape, nodes, interior, cell_sums,
+             face_sums):
+    """Add the active parcels from index ``first`` on to the sums with their interpolation weights
+    (`_scatter_plain_all` in interior cells, `_scatter_listed` elsewhere)."""
     idx = np.empty(32, dtype=np.int64)
     w = np.empty(32)
     m = np.empty(4, dtype=np.int64)
-    for n in range(position.shape[0]):
+    for n in range(first, position.shape[0]):
         if status[n] != PARCEL_ACTIVE:
             continue
         s0, s1, s2, ci, cj, ck = grid_coordinates(position[n, 0], position[n, 1], position[n, 2], lo, inv_h, shape)
-        vp = volume[n]
-        coef = drag[n] * vp
+        vp = _parcel_volume(weight[n], diameter[n])
+        v = (velocity[n, 0], velocity[n, 1], velocity[n, 2])
         if interior[ci, cj, ck]:
-            _scatter_plain(cell_sums, s0, s1, s2, -1, shape, vp, velocity, n, 0)
-            _scatter_plain(face_sums[0], s0, s1, s2, 0, shape, coef, velocity, n, 0)
-            _scatter_plain(face_sums[1], s0, s1, s2, 1, shape, coef, velocity, n, 1)
-            _scatter_plain(face_sums[2], s0, s1, s2, 2, shape, coef, velocity, n, 2)
+            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, shape, vp, drag[n] * vp, v)
         else:
-            wall_stencil(s0, s1, s2, ci, cj, ck, shape, kappa, ax, ay, az, reach[ci, cj, ck], idx, w, m)
-            _scatter_rows(cell_sums, idx, w, 0, m[0], vp, velocity, n, 0)
-            _scatter_rows(face_sums[0], idx, w, 8, m[1], coef, velocity, n, 0)
-            _scatter_rows(face_sums[1], idx, w, 16, m[2], coef, velocity, n, 1)
-            _scatter_rows(face_sums[2], idx, w, 24, m[3], coef, velocity, n, 2)
-    return cell_sums, face_sums
+            wall_stencil(s0, s1, s2, ci, cj, ck, shape, nodes, idx, w, m)
+            _scatter_listed(cell_sums, face_sums, idx, w, m, vp, drag[n] * vp, v)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _add_row(sums, row, t, velocity, n, d0):
-    """sums[row] += t · (1, v_d0, v_d0+1, …) over the columns of ``sums`` (v = velocity[n])."""
+def _parcel_volume(weight, diameter):
+    """V_p = weight · π d³ / 6."""
+    return weight * np.pi * diameter ** 3 / 6.0
+
+
+# The scatter helpers take the parcel's values as scalars and tuples: the kernels cannot tell the
+# sums from the parcel arrays, and would reload those after every store to the sums.
+@njit(cache=True, inline="always", error_model="numpy")
+def _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, shape, vp, coef, v):
+    """A parcel at s in an interior cell, with volume vp, coef = β̃ V_p and velocity v (a 3-tuple),
+    to the plain trilinear nodes: cell_sums (cells, 4) get w V_p and w V_p v; per axis d,
+    face_sums[d] (d-faces, 2) get w β̃ V_p and w β̃ V_p v_d."""
+    _scatter_plain(cell_sums, s0, s1, s2, -1, shape, vp, v)
+    _scatter_plain(face_sums[0], s0, s1, s2, 0, shape, coef, (v[0],))
+    _scatter_plain(face_sums[1], s0, s1, s2, 1, shape, coef, (v[1],))
+    _scatter_plain(face_sums[2], s0, s1, s2, 2, shape, coef, (v[2],))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _scatter_listed(cell_sums, face_sums, idx, w, m, vp, coef, v):
+    """`_scatter_plain_all` to the nodes a `wall_stencil` listed in idx, w, m."""
+    _scatter_rows(cell_sums, idx, w, 0, m[0], vp, v)
+    _scatter_rows(face_sums[0], idx, w, 8, m[1], coef, (v[0],))
+    _scatter_rows(face_sums[1], idx, w, 16, m[2], coef, (v[1],))
+    _scatter_rows(face_sums[2], idx, w, 24, m[3], coef, (v[2],))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _add_row(sums, row, t, v):
+    """sums[row] += t · (1, v…): v the parcel velocity (cell rows) or its component along d (d-face rows)."""
     sums[row, 0] += t
-    for c in range(1, sums.shape[1]):
-        sums[row, c] += t * velocity[n, d0 + c - 1]
+    for c in range(len(v)):
+        sums[row, 1 + c] += t * v[c]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _scatter_plain(sums, s0, s1, s2, lattice, shape, amount, velocity, n, d0):
+def _scatter_plain(sums, s0, s1, s2, lattice, shape, amount, v):
     """`_add_row` of w · amount at the eight plain trilinear nodes of a lattice around the point s."""
     i0, j0, k0, fx, fy, fz, sy, sz = plain_corner(s0, s1, s2, lattice, shape)
     for q in range(8):
         row, wq = trilinear_node(q, i0, j0, k0, fx, fy, fz, sy, sz)
-        _add_row(sums, row, wq * amount, velocity, n, d0)
+        _add_row(sums, row, wq * amount, v)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _scatter_rows(sums, idx, w, base, m, amount, velocity, n, d0):
+def _scatter_rows(sums, idx, w, base, m, amount, v):
     """`_add_row` of w_q · amount at the m listed nodes from slot ``base``."""
     for q in range(base, base + m):
-        _add_row(sums, idx[q], w[q] * amount, velocity, n, d0)
+        _add_row(sums, idx[q], w[q] * amount, v)
 
 
 @njit(cache=True, error_model="numpy")
-def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h, shape, kappa, ax, ay, az,
-             reach, interior, free_block, pack_x, pack_y, pack_z, pack_c, drag_id, rho_g, mu_g, gravity, stress_params,
-             rebound, walls):
-    """Drag and body force (implicit), A_coll, the move and the walls, for every active parcel;
-    returns the number of parcels that left.
+def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo, inv_h, shape, kappa, nodes,
+             interior, free_block, pack_x, pack_y, pack_z, pack_c, drag_id, rho_g, mu_g, gravity, stress_params,
+             rebound, walls, cell_sums, face_sums):
+    """Drag and body force (implicit), A_coll, the move and the walls, for every active parcel, each
+    parcel that stays then added to the sums at its new position, as `_deposit` adds it; returns
+    the number of parcels that left.
 
     pack_d (faces of axis d, 4): u_d, ∂p/∂x_d, the stress gradient's d-component and 0;
     pack_c (cells, 4): ε_s and v_s — packed so each node's values share a cache line.
@@ -744,7 +818,7 @@ def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h,
             uy, dpy, gy, _ = gather_plain(pack_y, s0, s1, s2, 1, shape)
             uz, dpz, gz, _ = gather_plain(pack_z, s0, s1, s2, 2, shape)
         else:
-            wall_stencil(s0, s1, s2, ci, cj, ck, shape, kappa, ax, ay, az, reach[ci, cj, ck], idx, w, m)
+            wall_stencil(s0, s1, s2, ci, cj, ck, shape, nodes, idx, w, m)
             es, vs0, vs1, vs2 = gather_rows(pack_c, idx, w, 0, m[0])
             ux, dpx, gx, _ = gather_rows(pack_x, idx, w, 8, m[1])
             uy, dpy, gy, _ = gather_rows(pack_y, idx, w, 16, m[2])
@@ -764,12 +838,23 @@ def _advance(position, velocity, diameter, density, drag, status, dt, lo, inv_h,
         position[n, 0], position[n, 1], position[n, 2] = start[0] + dt * v0, start[1] + dt * v1, start[2] + dt * v2
         if not meets_no_wall(free_block[ci, cj, ck], start, (position[n, 0], position[n, 1], position[n, 2]), h3, lo3,
                              hi3):
-            n_left += wall_step(n, start, position, velocity, status, triangles, normals, outlet_facet, facet_ptr,
-                                facet_index, kappa, lo, hi, h, box_kind, e_n, e_t, p, q)
-            continue
-        for d in range(3):
-            if periodic[d]:
-                position[n, d] = periodic_image(position[n, d], lo[d], hi[d])
+            if wall_step(n, start, position, velocity, status, triangles, normals, outlet_facet, facet_ptr,
+                         facet_index, kappa, lo, hi, h, box_kind, e_n, e_t, p, q):
+                n_left += 1
+                continue
+        else:
+            for d in range(3):
+                if periodic[d]:
+                    position[n, d] = periodic_image(position[n, d], lo[d], hi[d])
+        # the deposition of the new position (as `_deposit` does it)
+        s0, s1, s2, ci, cj, ck = grid_coordinates(position[n, 0], position[n, 1], position[n, 2], lo, inv_h, shape)
+        vp = _parcel_volume(weight[n], diameter[n])
+        v = (velocity[n, 0], velocity[n, 1], velocity[n, 2])
+        if interior[ci, cj, ck]:
+            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, shape, vp, beta * vp, v)
+        else:
+            wall_stencil(s0, s1, s2, ci, cj, ck, shape, nodes, idx, w, m)
+            _scatter_listed(cell_sums, face_sums, idx, w, m, vp, beta * vp, v)
     return n_left
 
 

@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 
 import cutcell_pic as cp
 from cutcell_pic.drag import DRAG_LAWS, drag_law_id, drag_per_volume
-from cutcell_pic.interpolate import grid_coordinates, plain_corner, reach_masks, trilinear_node, wall_stencil
+from cutcell_pic.interpolate import grid_coordinates, node_masks, plain_corner, trilinear_node, wall_stencil
 from cutcell_pic.particles import ParcelError, Parcels, ParticlePhase, ParticleSettings, points_in_fluid, seed_parcels
 from cutcell_pic.stress import STRESS_MODELS, StressModel
 from cutcell_pic.walls import PARCEL_ACTIVE
@@ -449,14 +449,12 @@ class Weights:
         self.cells = cells
         grid = cells.grid
         self.lo, self.inv_h, self.shape = np.asarray(grid.lo), 1.0 / np.asarray(grid.spacing), np.asarray(grid.shape)
-        self.kappa, self.aperture = cells.volume_fraction, cells.area_fraction
-        self.reach = reach_masks(self.kappa, *self.aperture)
+        self.nodes = node_masks(cells.volume_fraction, *cells.area_fraction)
         self.idx, self.w, self.m = np.empty(32, dtype=np.int64), np.empty(32), np.empty(4, dtype=np.int64)
 
     def __call__(self, x, lattice):
         s0, s1, s2, ci, cj, ck = grid_coordinates(x[0], x[1], x[2], self.lo, self.inv_h, self.shape)
-        wall_stencil(s0, s1, s2, ci, cj, ck, self.shape, self.kappa, *self.aperture, self.reach[ci, cj, ck],
-                     self.idx, self.w, self.m)
+        wall_stencil(s0, s1, s2, ci, cj, ck, self.shape, self.nodes, self.idx, self.w, self.m)
         row = lattice + 1  # row 0: cell centres, 1 + d: the d-faces
         nodes = slice(8 * row, 8 * row + self.m[row])
         return self.idx[nodes].copy(), self.w[nodes].copy()
