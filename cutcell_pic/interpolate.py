@@ -196,8 +196,9 @@ def _wall_weights(s0, s1, s2, lattice, shape, bits, ci, cj, ck, idx, w, base):
                 w[m] = wa * wb * wc
                 total += w[m]
                 m += 1
+    inv_total = 1.0 / total  # one division, not one a node
     for q in range(base, m):
-        w[q] /= total
+        w[q] *= inv_total
     return m - base
 
 
@@ -233,7 +234,8 @@ def gather_rows(pack, idx, w, base, m):
 @njit(cache=True, inline="always", error_model="numpy")
 def _plus_row(g, wq, pack, row):
     """g + w_q pack[row, 0:4] (a 4-tuple)."""
-    return g[0] + wq * pack[row, 0], g[1] + wq * pack[row, 1], g[2] + wq * pack[row, 2], g[3] + wq * pack[row, 3]
+    r = np.uint64(row)  # an unsigned index skips numba's negative-index wraparound (rows are never negative)
+    return g[0] + wq * pack[r, 0], g[1] + wq * pack[r, 1], g[2] + wq * pack[r, 2], g[3] + wq * pack[r, 3]
 
 
 @njit(cache=True, error_model="numpy")

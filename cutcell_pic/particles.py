@@ -293,6 +293,8 @@ class ParticlePhase:
         self._sums = (np.zeros((nx * ny * nz, 4)), (np.zeros(((nx + 1) * ny * nz, 2)), np.zeros((nx * (ny + 1) * nz, 2)),
                                                     np.zeros((nx * ny * (nz + 1), 2))))
         self._advanced = False  # the sums hold the parcels the last advance moved
+        # what `advance` reads per node: u_d, ∂p/∂x_d, the stress gradient per d-face; ε_s, v_s per cell
+        self._packs = ([np.empty((a.size, 4)) for a in self.aperture], np.empty((nx * ny * nz, 4)))
         self.box_kind = np.full((3, 2), BOX_WALL, dtype=np.int64)
         names = {"wall": BOX_WALL, "open": BOX_OPEN, "periodic": BOX_PERIODIC}
         for face, kind in settings.box_faces.items():
@@ -438,9 +440,11 @@ class ParticlePhase:
         field = stress.cell_field(eps_s)
         limited = stress.model_id == GARG and stress.case_1a and stress.wall_supported
         rebound = self.wall_supported_packs(field > 0, gravity) if limited else self.everywhere
-        packs = [_pack_faces(u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d]),
-                             self.box_kind[d, 0] == BOX_PERIODIC) for d in range(3)]
-        pack_c = _pack_cells(eps_s, v_s)
+        packs, pack_c = self._packs
+        for d in range(3):
+            _pack_faces(packs[d], u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d]),
+                        self.box_kind[d, 0] == BOX_PERIODIC)
+        _pack_cells(pack_c, eps_s, v_s)
         walls = (self.geom.triangles, self.geom.normals, self.outlet_facet, self.cells.facet_ptr,
                  self.cells.facet_index, self.hi, self.h, self.box_kind, float(self.settings.restitution_normal),
                  float(self.settings.restitution_tangential))
@@ -526,9 +530,9 @@ def _group_average(cell_sums, target, group_fluid):
 
 
 @njit(cache=True, error_model="numpy")
-def _pack_faces(u_d, p, stress_field, aperture, d, h, periodic):
-    """(faces, 4) columns: u_d, ∂p/∂x_d, ∂(stress field)/∂x_d on the d-faces and 0 (a node's row
-    fills 32 bytes).
+def _pack_faces(out, u_d, p, stress_field, aperture, d, h, periodic):
+    """Fill ``out`` (faces, 4) with u_d, ∂p/∂x_d, ∂(stress field)/∂x_d on the d-faces and 0 (a node's
+    row fills 32 bytes).
 
     Gradients are (f_R − f_L)/h on open interior faces.  On the box faces the pressure gradient
     is the one of the next interior face (a parcel at a wall still feels the hydrostatic
@@ -537,7 +541,6 @@ def _pack_faces(u_d, p, stress_field, aperture, d, h, periodic):
     (interpolation skips them).
     """
     sx, sy, sz = aperture.shape
-    out = np.zeros((sx * sy * sz, 4))
     n_d = p.shape[d]
     stride = p.shape[1] * p.shape[2] if d == 0 else (p.shape[2] if d == 1 else 1)  # of the cells along d
     p_flat = np.ascontiguousarray(p).reshape(-1)
@@ -546,36 +549,45 @@ def _pack_faces(u_d, p, stress_field, aperture, d, h, periodic):
     for i in range(sx):
         for j in range(sy):
             for k in range(sz):
-                out[m, 0] = u_d[i, j, k]
+                grad_p = 0.0
+                grad_f = 0.0
                 if aperture[i, j, k] > 0.0:
                     q = i if d == 0 else (j if d == 1 else k)
                     c = (i * p.shape[1] + j) * p.shape[2] + k  # the cell above the face (index arithmetic only)
                     if periodic and (q == 0 or q == n_d):
                         right, left = c - q * stride, c + (n_d - 1 - q) * stride
-                        out[m, 1] = (p_flat[right] - p_flat[left]) / h
-                        out[m, 2] = (field_flat[right] - field_flat[left]) / h
+                        grad_p = (p_flat[right] - p_flat[left]) / h
+                        grad_f = _difference_quotient(field_flat[right], field_flat[left], h)
                     elif n_d > 1:
                         # the cells on either side; a box face borrows the gradient of its neighbour face
                         right = c + (min(max(q, 1), n_d - 1) - q) * stride
-                        out[m, 1] = (p_flat[right] - p_flat[right - stride]) / h
+                        grad_p = (p_flat[right] - p_flat[right - stride]) / h
                         if 0 < q < n_d:
-                            out[m, 2] = (field_flat[right] - field_flat[right - stride]) / h
+                            grad_f = _difference_quotient(field_flat[right], field_flat[right - stride], h)
+                out[m, 0] = u_d[i, j, k]
+                out[m, 1] = grad_p
+                out[m, 2] = grad_f
+                out[m, 3] = 0.0
                 m += 1
-    return out
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _difference_quotient(right, left, h):
+    """(right − left) / h, without the division where the field is flat (the stress field mostly is)."""
+    diff = right - left
+    return diff / h if diff != 0.0 else 0.0
 
 
 @njit(cache=True, error_model="numpy")
-def _pack_cells(eps_s, v_s):
-    """(cells, 4) columns: ε_s and v_s (a cell's row fills 32 bytes)."""
+def _pack_cells(out, eps_s, v_s):
+    """Fill ``out`` (cells, 4) with ε_s and v_s (a cell's row fills 32 bytes)."""
     n = eps_s.size
-    out = np.empty((n, 4))
     eps_flat = np.ascontiguousarray(eps_s).reshape(-1)
     v_flat = np.ascontiguousarray(v_s).reshape(n, 3)
     for c in range(n):
         out[c, 0] = eps_flat[c]
         for d in range(3):
             out[c, 1 + d] = v_flat[c, d]
-    return out
 
 
 def _drag_pool(target, face_volume, d, periodic):
@@ -764,9 +776,10 @@ def _scatter_listed(cell_sums, face_sums, idx, w, m, vp, coef, v):
 @njit(cache=True, inline="always", error_model="numpy")
 def _add_row(sums, row, t, v):
     """sums[row] += t · (1, v…): v the parcel velocity (cell rows) or its component along d (d-face rows)."""
-    sums[row, 0] += t
+    r = np.uint64(row)  # an unsigned index skips numba's negative-index wraparound (rows are never negative)
+    sums[r, 0] += t
     for c in range(len(v)):
-        sums[row, 1 + c] += t * v[c]
+        sums[r, 1 + c] += t * v[c]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
