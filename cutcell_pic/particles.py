@@ -729,6 +729,7 @@ def _deposit(position, velocity, weight, diameter, drag, status, first, lo, inv_
              face_sums):
     """Add the active parcels from index ``first`` on to the sums with their interpolation weights
     (`_scatter_plain_all` in interior cells, `_scatter_listed` elsewhere)."""
+    dims = (shape[0], shape[1], shape[2])  # a tuple: each array a call takes costs two reference counts
     idx = np.empty(32, dtype=np.int64)
     w = np.empty(32)
     m = np.empty(4, dtype=np.int64)
@@ -741,7 +742,7 @@ def _deposit(position, velocity, weight, diameter, drag, status, first, lo, inv_
         if interior[ci, cj, ck]:
             _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, shape, vp, drag[n] * vp, v)
         else:
-            wall_stencil(s0, s1, s2, ci, cj, ck, shape, nodes, idx, w, m)
+            wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
             _scatter_listed(cell_sums, face_sums, idx, w, m, vp, drag[n] * vp, v)
 
 
@@ -813,12 +814,12 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
     """
     triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t = walls
     h3, lo3, hi3 = (h[0], h[1], h[2]), (lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2])
+    kinds = ((box_kind[0, 0], box_kind[0, 1]), (box_kind[1, 0], box_kind[1, 1]), (box_kind[2, 0], box_kind[2, 1]))
+    dims = (shape[0], shape[1], shape[2])  # tuples: each array a call takes costs two reference counts
     periodic = (box_kind[0, 0] == BOX_PERIODIC, box_kind[1, 0] == BOX_PERIODIC, box_kind[2, 0] == BOX_PERIODIC)
     idx = np.empty(32, dtype=np.int64)
     w = np.empty(32)
     m = np.empty(4, dtype=np.int64)
-    p = np.empty(3)
-    q = np.empty(3)
     n_left = 0
     for n in range(position.shape[0]):
         if status[n] != PARCEL_ACTIVE:
@@ -831,7 +832,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
             uy, dpy, gy, _ = gather_plain(pack_y, s0, s1, s2, 1, shape)
             uz, dpz, gz, _ = gather_plain(pack_z, s0, s1, s2, 2, shape)
         else:
-            wall_stencil(s0, s1, s2, ci, cj, ck, shape, nodes, idx, w, m)
+            wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
             es, vs0, vs1, vs2 = gather_rows(pack_c, idx, w, 0, m[0])
             ux, dpx, gx, _ = gather_rows(pack_x, idx, w, 8, m[1])
             uy, dpy, gy, _ = gather_rows(pack_y, idx, w, 16, m[2])
@@ -852,7 +853,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
         if not meets_no_wall(free_block[ci, cj, ck], start, (position[n, 0], position[n, 1], position[n, 2]), h3, lo3,
                              hi3):
             if wall_step(n, start, position, velocity, status, triangles, normals, outlet_facet, facet_ptr,
-                         facet_index, kappa, lo, hi, h, box_kind, e_n, e_t, p, q):
+                         facet_index, kappa, lo3, hi3, h3, kinds, e_n, e_t):
                 n_left += 1
                 continue
         else:
@@ -866,7 +867,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
         if interior[ci, cj, ck]:
             _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, shape, vp, beta * vp, v)
         else:
-            wall_stencil(s0, s1, s2, ci, cj, ck, shape, nodes, idx, w, m)
+            wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
             _scatter_listed(cell_sums, face_sums, idx, w, m, vp, beta * vp, v)
     return n_left
 

@@ -102,33 +102,32 @@ def periodic_image(x, lo, hi):
 
 @njit(cache=True, error_model="numpy")
 def wall_step(n, start, position, velocity, status, triangles, normals, outlet_facet, facet_ptr, facet_index, kappa,
-              lo, hi, h, box_kind, e_n, e_t, p, q):
-    """Apply the walls to parcel n's step from ``start`` (a 3-tuple) to ``position[n]`` (in place);
-    returns 1 if it left through an outlet or an open box face (its status says so), else 0.
-    ``p``, ``q`` are (3,) work arrays.
+              lo, hi, h, box_kind, e_n, e_t):
+    """Apply the walls to parcel n's step from ``start`` to ``position[n]`` (in place); returns 1 if
+    it left through an outlet or an open box face (its status says so), else 0.  start, lo, hi, h:
+    3-tuples; box_kind: per axis a (low, high) tuple of BOX_WALL, BOX_OPEN or BOX_PERIODIC.
+    Called once per parcel near a wall: its arguments are tuples where they can be, for every
+    array passed costs numba a reference count up and down.
     """
-    for d in range(3):
-        q[d] = position[n, d]
-    if _reflect(n, start, q, p, velocity, triangles, normals, outlet_facet, facet_ptr, facet_index, kappa, lo, hi, h,
-                box_kind, e_n, e_t):
+    leave, q = _reflect(n, start, (position[n, 0], position[n, 1], position[n, 2]), velocity, triangles, normals,
+                        outlet_facet, facet_ptr, facet_index, kappa, lo, hi, h, box_kind, e_n, e_t)
+    if leave:
         status[n] = PARCEL_LEFT
         return 1
     for d in range(3):
-        position[n, d] = periodic_image(q[d], lo[d], hi[d]) if box_kind[d, 0] == BOX_PERIODIC else q[d]
+        position[n, d] = periodic_image(q[d], lo[d], hi[d]) if box_kind[d][0] == BOX_PERIODIC else q[d]
     return 0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _reflect(n, start, q, p, velocity, triangles, normals, outlet_facet, facet_ptr, facet_index, kappa, lo, hi, h,
+def _reflect(n, start, q, velocity, triangles, normals, outlet_facet, facet_ptr, facet_index, kappa, lo, hi, h,
              box_kind, e_n, e_t):
-    """Reflect the step ``start`` → ``q`` of parcel n off the facets and box faces it crosses: ``q``
-    becomes the end point, ``velocity[n]`` the reflected velocity.  Returns True if the parcel hit an
-    outlet facet or an open box face (it leaves).  ``box_kind`` (3, 2): BOX_WALL, BOX_OPEN or
-    BOX_PERIODIC per box face; ``p`` a (3,) work array.
+    """Reflect the step ``start`` → ``q`` (3-tuples) of parcel n off the facets and box faces it
+    crosses; ``velocity[n]`` becomes the reflected velocity.  Returns (leave, end point): leave is
+    True if the parcel hit an outlet facet or an open box face.  ``box_kind``: as in `wall_step`.
     """
     nx, ny, nz = kappa.shape
-    for d in range(3):
-        p[d] = start[d]
+    p = start
     last_facet = -1
     for _bounce in range(MAX_BOUNCES):
         # candidate facets: the cells of the segment's bounding box
@@ -156,7 +155,7 @@ def _reflect(n, start, q, p, velocity, triangles, normals, outlet_facet, facet_p
         box_side = 0
         for d in range(3):
             for side in range(2):
-                if box_kind[d, side] == BOX_PERIODIC:
+                if box_kind[d][side] == BOX_PERIODIC:
                     continue
                 plane = lo[d] if side == 0 else hi[d]
                 dq = q[d] - p[d]
@@ -176,14 +175,14 @@ def _reflect(n, start, q, p, velocity, triangles, normals, outlet_facet, facet_p
                 nrm1 = 1.0 if box_side == 1 else -1.0
             else:
                 nrm2 = 1.0 if box_side == 1 else -1.0
-            leave = box_kind[box_axis, box_side] == BOX_OPEN
+            leave = box_kind[box_axis][box_side] == BOX_OPEN
             last_facet = -1
         else:
             nrm0, nrm1, nrm2 = normals[f_hit, 0], normals[f_hit, 1], normals[f_hit, 2]
             leave = outlet_facet[f_hit]
             last_facet = f_hit
         if leave:
-            return True
+            return True, q
         # hit point, then the rest of the displacement and the velocity reflected
         hx = p[0] + t_hit * (q[0] - p[0])
         hy = p[1] + t_hit * (q[1] - p[1])
@@ -199,17 +198,17 @@ def _reflect(n, start, q, p, velocity, triangles, normals, outlet_facet, facet_p
             velocity[n, 2] = e_t * (velocity[n, 2] - vn * nrm2) - e_n * vn * nrm2
         # step off the wall by a round-off margin so the next test starts on the fluid side
         off = 1e-9 * min(h[0], min(h[1], h[2]))
-        p[0], p[1], p[2] = hx - off * nrm0, hy - off * nrm1, hz - off * nrm2
-        q[0], q[1], q[2] = p[0] + rx, p[1] + ry, p[2] + rz
+        p = (hx - off * nrm0, hy - off * nrm1, hz - off * nrm2)
+        q = (p[0] + rx, p[1] + ry, p[2] + rz)
     ci = min(max(int(np.floor((q[0] - lo[0]) / h[0])), 0), nx - 1)
     cj = min(max(int(np.floor((q[1] - lo[1]) / h[1])), 0), ny - 1)
     ck = min(max(int(np.floor((q[2] - lo[2]) / h[2])), 0), nz - 1)
     if kappa[ci, cj, ck] <= 0.0:
         # unresolved (e.g. more bounces than allowed): stay where the step started
+        q = start
         for d in range(3):
-            q[d] = start[d]
             velocity[n, d] = -e_n * velocity[n, d]
-    return False
+    return False, q
 
 
 @njit(cache=True, error_model="numpy")
