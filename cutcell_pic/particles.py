@@ -736,11 +736,11 @@ def _deposit(position, velocity, weight, diameter, drag, status, first, lo, inv_
     for n in range(first, position.shape[0]):
         if status[n] != PARCEL_ACTIVE:
             continue
-        s0, s1, s2, ci, cj, ck = grid_coordinates(position[n, 0], position[n, 1], position[n, 2], lo, inv_h, shape)
+        s0, s1, s2, ci, cj, ck = grid_coordinates(position[n, 0], position[n, 1], position[n, 2], lo, inv_h, dims)
         vp = _parcel_volume(weight[n], diameter[n])
         v = (velocity[n, 0], velocity[n, 1], velocity[n, 2])
         if interior[ci, cj, ck]:
-            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, shape, vp, drag[n] * vp, v)
+            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, dims, vp, drag[n] * vp, v)
         else:
             wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
             _scatter_listed(cell_sums, face_sums, idx, w, m, vp, drag[n] * vp, v)
@@ -825,12 +825,12 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
         if status[n] != PARCEL_ACTIVE:
             continue
         start = (position[n, 0], position[n, 1], position[n, 2])
-        s0, s1, s2, ci, cj, ck = grid_coordinates(start[0], start[1], start[2], lo, inv_h, shape)
+        s0, s1, s2, ci, cj, ck = grid_coordinates(start[0], start[1], start[2], lo, inv_h, dims)
         if interior[ci, cj, ck]:
-            es, vs0, vs1, vs2 = gather_plain(pack_c, s0, s1, s2, -1, shape)
-            ux, dpx, gx, _ = gather_plain(pack_x, s0, s1, s2, 0, shape)
-            uy, dpy, gy, _ = gather_plain(pack_y, s0, s1, s2, 1, shape)
-            uz, dpz, gz, _ = gather_plain(pack_z, s0, s1, s2, 2, shape)
+            es, vs0, vs1, vs2 = gather_plain(pack_c, s0, s1, s2, -1, dims)
+            ux, dpx, gx, _ = gather_plain(pack_x, s0, s1, s2, 0, dims)
+            uy, dpy, gy, _ = gather_plain(pack_y, s0, s1, s2, 1, dims)
+            uz, dpz, gz, _ = gather_plain(pack_z, s0, s1, s2, 2, dims)
         else:
             wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
             es, vs0, vs1, vs2 = gather_rows(pack_c, idx, w, 0, m[0])
@@ -861,11 +861,11 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
                 if periodic[d]:
                     position[n, d] = periodic_image(position[n, d], lo[d], hi[d])
         # the deposition of the new position (as `_deposit` does it)
-        s0, s1, s2, ci, cj, ck = grid_coordinates(position[n, 0], position[n, 1], position[n, 2], lo, inv_h, shape)
+        s0, s1, s2, ci, cj, ck = grid_coordinates(position[n, 0], position[n, 1], position[n, 2], lo, inv_h, dims)
         vp = _parcel_volume(weight[n], diameter[n])
         v = (velocity[n, 0], velocity[n, 1], velocity[n, 2])
         if interior[ci, cj, ck]:
-            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, shape, vp, beta * vp, v)
+            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, dims, vp, beta * vp, v)
         else:
             wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
             _scatter_listed(cell_sums, face_sums, idx, w, m, vp, beta * vp, v)
