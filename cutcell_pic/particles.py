@@ -33,6 +33,7 @@ from .walls import (BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, count_cross
 
 
 MIN_SEED_FRACTION = 0.05  # cells with less fluid get no parcel at seeding
+STRESS_FREE = 2  # `_advance` mode of a cell cut by an outlet
 
 
 class ParcelError(CutCellPicError, ValueError):
@@ -313,6 +314,7 @@ class ParticlePhase:
         self.outlet_cell = np.zeros(grid.n_cells, dtype=bool)
         self.outlet_cell[owner[self.outlet_facet[cells.facet_index]]] = True
         self.outlet_cell = self.outlet_cell.reshape(grid.shape)
+        self.has_outlet_cells = bool(self.outlet_cell.any())
         self._inlet_carry = np.zeros(len(settings.inlets))
         for inlet in settings.inlets:
             if inlet.weight < 1.0:
@@ -443,15 +445,16 @@ class ParticlePhase:
         Each parcel that stays is scattered at its new position as it goes: ``deposit(parcels,
         appended=k)`` then gives the new fields without another pass over the parcels."""
         stress = self.settings.stress
-        # an outlet is an opening, not a floor: its cells are stress-free (χ = 0, τ = 0), so the
-        # field falls towards it and the models let the solids above flow out (with the field
-        # taken through the outlet facets as through any wall, a packed outlet cell stood on
-        # them and Garg's rules rebounded every parcel above it: the hopper never discharged);
-        # past (1 + ε_cp)/2 an outlet cell holds stress again, or the solids pouring in overfill it
-        free = self.outlet_cell & (eps_s < 0.5 * (1.0 + stress.eps_cp))
-        field = np.where(free, 0.0, stress.cell_field(eps_s))
+        field = stress.cell_field(eps_s)
         limited = stress.model_id == GARG and stress.case_1a and stress.wall_supported
         rebound = self.wall_supported_packs(field > 0, gravity) if limited else self.everywhere
+        # an outlet is an opening, not a floor: the parcels in a cell it cuts fall out freely (no
+        # A_coll), while its packing still holds back the cells above, so it cannot overfill
+        # (taken as cells like any other, a packed outlet cell stood on its outlet facets and
+        # Garg's rules rebounded every parcel in and above it: the hopper never discharged)
+        mode = rebound.view(np.int8)
+        if self.has_outlet_cells:
+            mode = np.where(self.outlet_cell, np.int8(STRESS_FREE), mode)
         packs, pack_c = self._packs
         for d in range(3):
             _pack_faces(packs[d], u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d]),
@@ -465,18 +468,19 @@ class ParticlePhase:
                           parcels.drag, parcels.status, float(dt), self.lo, self.inv_h, self.shape, self.kappa,
                           self.nodes, self.interior, self.free_block, packs[0], packs[1], packs[2], pack_c,
                           self.drag_id, float(rho_g), float(mu_g), np.asarray(gravity, dtype=float),
-                          stress.parameters(), rebound, walls, *self._sums)
+                          stress.parameters(), mode, walls, *self._sums)
         self._advanced = True
         return n_left
 
     def wall_supported_packs(self, packed: np.ndarray, gravity) -> np.ndarray:
         """Cells in, or next to (26-neighbours), a pack that rests on a wall: a 26-connected group of
         packed cells with a cell against a wall that gravity pushes it on (a box wall on the low
-        side along gravity, or a cut cell whose wall normal has a component along g)."""
+        side along gravity, or a cut cell whose wall normal has a component along g; an outlet
+        holds nothing up)."""
         g = tuple(float(v) for v in gravity)
         seat = self._seats.get(g)
         if seat is None:
-            seat = (self.cells.wall_area > 0) & (self.cells.wall_normal @ np.asarray(g) > 0)
+            seat = (self.cells.wall_area > 0) & (self.cells.wall_normal @ np.asarray(g) > 0) & ~self.outlet_cell
             for d in range(3):
                 side = 0 if g[d] < 0 else 1
                 if g[d] != 0.0 and self.box_kind[d, side] == BOX_WALL:
@@ -814,14 +818,15 @@ def _scatter_rows(sums, idx, w, base, m, amount, v):
 @njit(cache=True, error_model="numpy")
 def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo, inv_h, shape, kappa, nodes,
              interior, free_block, pack_x, pack_y, pack_z, pack_c, drag_id, rho_g, mu_g, gravity, stress_params,
-             rebound, walls, cell_sums, face_sums):
+             mode, walls, cell_sums, face_sums):
     """Drag and body force (implicit), A_coll, the move and the walls, for every active parcel, each
     parcel that stays then added to the sums at its new position, as `_deposit` adds it; returns
     the number of parcels that left.
 
     pack_d (faces of axis d, 4): u_d, ∂p/∂x_d, the stress gradient's d-component and 0;
     pack_c (cells, 4): ε_s and v_s — packed so each node's values share a cache line.
-    rebound (cells): where Garg's case 1a may act (`ParticlePhase.wall_supported_packs`).
+    mode (cells): 1 where Garg's case 1a may act (`ParticlePhase.wall_supported_packs`), 0 where
+    it may not, ``STRESS_FREE`` in cells cut by an outlet (no A_coll: the parcels leave).
     walls: (triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t) of `wall_step`.
     """
     triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t = walls
@@ -856,7 +861,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
         rate = dt * beta / rho_p  # Δt / τ_p
         tau_p = rho_p / beta if beta > 0 else 1e300
         scale = stress_scale(stress_params, es, rho_p, dt, tau_p)
-        here = rebound[ci, cj, ck]
+        here = mode[ci, cj, ck]
         v0 = _new_velocity(velocity[n, 0], ux, dpx, gx, vs0, gravity[0], dt, rho_p, rate, stress_params, scale, here)
         v1 = _new_velocity(velocity[n, 1], uy, dpy, gy, vs1, gravity[1], dt, rho_p, rate, stress_params, scale, here)
         v2 = _new_velocity(velocity[n, 2], uz, dpz, gz, vs2, gravity[2], dt, rho_p, rate, stress_params, scale, here)
@@ -885,8 +890,11 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _new_velocity(v, u, dp, grad, vs, g, dt, rho_p, rate, stress_params, scale, rebound_here):
+def _new_velocity(v, u, dp, grad, vs, g, dt, rho_p, rate, stress_params, scale, mode):
     """One component of V^{n+1}: Ṽ = (V^n + Δt (g − ∂p/∂x / ρ_p) + (Δt/τ_p) u_g) / (1 + Δt/τ_p) (drag
-    implicit, ``rate`` = Δt/τ_p), then A_coll (`corrected_component`)."""
+    implicit, ``rate`` = Δt/τ_p), then A_coll (`corrected_component`) unless ``mode`` is
+    ``STRESS_FREE`` (see `_advance`)."""
     v_tilde = (v + dt * (g - dp / rho_p) + rate * u) / (1.0 + rate)
-    return corrected_component(stress_params, v_tilde, vs, grad, g, scale, rebound_here)
+    if mode == STRESS_FREE:
+        return v_tilde
+    return corrected_component(stress_params, v_tilde, vs, grad, g, scale, mode == 1)

@@ -87,8 +87,9 @@ def test_hopper_reports_its_discharge_against_beverloo(tmp_path):
     beside Beverloo's W = C ρ_b √g (D_o − k d_p)^{5/2} = 0.58 · 1450 · √9.81 · (0.04 − 1.4 · 0.002)^{5/2}
     = 0.70 kg/s.  The mean rate over 0.2–0.4 s must lie within 40 % of it: the model has neither wall
     nor inter-particle friction (which Beverloo's C carries), and the outlet is two cells across, so
-    only the order and the regime can be asked for; measured 0.90 ×.  Before the outlet cells were
-    made stress-free the pack stood on the outlet: 0 kg/s."""
+    only the order and the regime can be asked for; measured 0.82 × (0.57 × and 1.45 × with 4 and 8
+    parcels per cell).  Before the parcels in outlet cells were freed of A_coll the pack stood on
+    the outlet: 0 kg/s."""
     sim, summary, rows = run_scene("hopper", tmp_path, 0.4, cell=0.02, parcels_per_cell=6)
     assert np.all(np.diff(rows["parcels"]) <= 0)
     assert np.all(np.diff(rows["solids_mass_out"]) >= 0) and summary["solids_mass_out"] > 0
