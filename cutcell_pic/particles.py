@@ -334,6 +334,7 @@ class ParticlePhase:
         fluid = self.target >= 0
         group = np.bincount(self.target[fluid], weights=cells.fluid_volume.ravel()[fluid], minlength=grid.n_cells)
         self.group_fluid = np.where(fluid, group[np.maximum(self.target, 0)], 0.0)
+        self.groups = _merged_groups(self.target)
         self.drag_pools = [_drag_pool(self.target, self.face_volume[d], d, "xyz"[d] in periodic) for d in range(3)]
 
     def inject(self, parcels: Parcels, dt: float, rng) -> int:
@@ -423,7 +424,7 @@ class ParticlePhase:
         cell_sums, face_sums = self._sums
         _deposit(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.drag, parcels.status,
                  first, self.lo, self.inv_h, self.shape, self.nodes, self.interior, cell_sums, face_sums)
-        eps_s, v_s = _group_average(cell_sums, self.target, self.group_fluid)
+        eps_s, v_s = _group_average(cell_sums, self.target, self.group_fluid, *self.groups)
         eps_s, v_s = _spread_overfull(eps_s.reshape(self.kappa.shape), v_s.reshape(self.kappa.shape + (3,)), self.kappa,
                                       self.fluid_volume, self.aperture[0], self.aperture[1], self.aperture[2],
                                       self.grid.face_areas, 1.0)
@@ -520,29 +521,50 @@ def _held_packs(packed, seat):
 
 
 @njit(cache=True, error_model="numpy")
-def _group_average(cell_sums, target, group_fluid):
+def _group_average(cell_sums, target, group_fluid, group_of, member_ptr, members):
     """ε_s = (group solids volume) / (group fluid volume) and v_s = group momentum / volume, per cell,
-    from the deposited (volume, momentum) rows of ``cell_sums``."""
+    from the deposited (volume, momentum) rows of ``cell_sums``.
+
+    ``group_of``, ``member_ptr``, ``members``: the merged groups (`_merged_groups`); a cell not in
+    one is its own group, and its sums are its group's (no scratch arrays over the cells)."""
     n = cell_sums.shape[0]
-    gvol = np.zeros(n)
-    gmom = np.zeros((n, 3))
+    n_groups = member_ptr.size - 1
+    totals = np.zeros((n_groups, 4))  # Σ over the members in cell order, as a scatter to the target sums them
+    for g in range(n_groups):
+        for q in range(member_ptr[g], member_ptr[g + 1]):
+            for r in range(4):
+                totals[g, r] += cell_sums[members[q], r]
+    eps_s = np.empty(n)
+    v_s = np.empty((n, 3))
     for c in range(n):
-        t = target[c]
-        if t >= 0:
-            gvol[t] += cell_sums[c, 0]
-            for d in range(3):
-                gmom[t, d] += cell_sums[c, 1 + d]
-    eps_s = np.zeros(n)
-    v_s = np.zeros((n, 3))
-    for c in range(n):
-        t = target[c]
-        if t < 0 or group_fluid[c] <= 0.0:
+        eps_s[c] = 0.0
+        v_s[c, 0], v_s[c, 1], v_s[c, 2] = 0.0, 0.0, 0.0
+        if target[c] < 0 or group_fluid[c] <= 0.0:
             continue
-        eps_s[c] = gvol[t] / group_fluid[c]
-        if gvol[t] > 0.0:
-            for d in range(3):
-                v_s[c, d] = gmom[t, d] / gvol[t]
+        g = group_of[c]
+        if g < 0:
+            gvol, m0, m1, m2 = 0.0 + cell_sums[c, 0], 0.0 + cell_sums[c, 1], 0.0 + cell_sums[c, 2], 0.0 + cell_sums[c, 3]
+        else:
+            gvol, m0, m1, m2 = totals[g, 0], totals[g, 1], totals[g, 2], totals[g, 3]
+        eps_s[c] = gvol / group_fluid[c]
+        if gvol > 0.0:
+            v_s[c, 0], v_s[c, 1], v_s[c, 2] = m0 / gvol, m1 / gvol, m2 / gvol
     return eps_s, v_s
+
+
+def _merged_groups(target):
+    """The small-cell groups of more than one cell: per cell its group (−1: a cell alone, or no
+    fluid), and the groups' members in cell order (CSR: member_ptr, members), for `_group_average`."""
+    cell = np.arange(target.size)
+    fluid = target >= 0
+    size = np.bincount(target[fluid], minlength=target.size)
+    in_group = fluid & (size[np.maximum(target, 0)] > 1)
+    roots, group = np.unique(target[in_group], return_inverse=True)
+    group_of = np.full(target.size, -1, dtype=np.int64)
+    group_of[in_group] = group
+    members = cell[in_group][np.argsort(group, kind="stable")]
+    member_ptr = np.concatenate([[0], np.cumsum(np.bincount(group, minlength=len(roots)))]).astype(np.int64)
+    return group_of, member_ptr, members.astype(np.int64)
 
 
 @njit(cache=True, error_model="numpy")
@@ -657,13 +679,19 @@ def _face_fields(face_sums, inv_face_volume, faces, shares, group_id, fraction, 
     for q in range(faces.size):
         for c in range(2):
             total[group_id[q], c] += shares[q] * face_sums[faces[q], c]
-    handed = np.zeros((n, 2))
+    # the amounts handed to the pooled faces (those with keep < 1), summed in beta and beta_vs first
     for q in range(faces.size):
-        for c in range(2):
-            handed[faces[q], c] += fraction[q] * total[group_id[q], c]
+        beta[faces[q]] = 0.0
+        beta_vs[faces[q]] = 0.0
+    for q in range(faces.size):
+        beta[faces[q]] += fraction[q] * total[group_id[q], 0]
+        beta_vs[faces[q]] += fraction[q] * total[group_id[q], 1]
     for f in range(n):
-        beta[f] = (face_sums[f, 0] * keep[f] + handed[f, 0]) * inv_face_volume[f]
-        beta_vs[f] = (face_sums[f, 1] * keep[f] + handed[f, 1]) * inv_face_volume[f]
+        pooled = keep[f] < 1.0
+        handed0 = beta[f] if pooled else 0.0
+        handed1 = beta_vs[f] if pooled else 0.0
+        beta[f] = (face_sums[f, 0] * keep[f] + handed0) * inv_face_volume[f]
+        beta_vs[f] = (face_sums[f, 1] * keep[f] + handed1) * inv_face_volume[f]
     return beta, beta_vs
 
 
@@ -672,72 +700,93 @@ def _spread_overfull(eps_s, v_s, kappa, fluid_volume, ax, ay, az, face_areas, li
     """Move the solids volume above ``limit`` out of overfull cut cells, with its momentum, into
     their open neighbours (in proportion to the open face areas, up to the room the neighbours
     have); conservative in volume and momentum.  Cells are visited in C order, each passing on
-    what it holds by then.  Returns (ε_s, v_s), the inputs themselves when no cut cell is overfull.
-    """
+    what it holds by then.  Works in place: returns (ε_s, v_s), the inputs themselves.
+
+    Every fluid cell's ε_s and v_s go through volume and momentum, ε_s ← (ε_s V) / V, as the
+    spreading takes them (the same values, bit for bit, as a pass over volume and momentum
+    arrays); only the overfull cells and their neighbours are kept as volume and momentum
+    meanwhile (no scratch arrays over the cells)."""
     nx, ny, nz = eps_s.shape
-    overfull = np.zeros((nx, ny, nz), dtype=np.bool_)  # the cut cells above the limit
-    any_over = False
+    n_over = 0
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
-                overfull[i, j, k] = 0.0 < kappa[i, j, k] < 1.0 and eps_s[i, j, k] > limit
-                any_over |= overfull[i, j, k]
-    if not any_over:
+                if 0.0 < kappa[i, j, k] < 1.0 and eps_s[i, j, k] > limit:
+                    n_over += 1
+    if n_over == 0:
         return eps_s, v_s
-    vol = eps_s * fluid_volume
-    mom = np.empty((nx, ny, nz, 3))
-    for d in range(3):
-        mom[..., d] = vol * v_s[..., d]
-    room_cap = limit * fluid_volume
+    over = np.empty((n_over, 3), dtype=np.int64)
+    v_over = np.empty((n_over, 3))  # the velocity each overfull cell's excess carries (its deposited v_s)
+    touched = np.zeros((nx, ny, nz), dtype=np.bool_)  # held as volume (eps_s) and momentum (v_s)
+    q = 0
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if 0.0 < kappa[i, j, k] < 1.0 and eps_s[i, j, k] > limit:
+                    over[q, 0], over[q, 1], over[q, 2] = i, j, k
+                    for d in range(3):
+                        v_over[q, d] = v_s[i, j, k, d]
+                    q += 1
+    for o in range(n_over):
+        i, j, k = over[o, 0], over[o, 1], over[o, 2]
+        for a, b, c in ((i, j, k), (i - 1, j, k), (i + 1, j, k), (i, j - 1, k), (i, j + 1, k), (i, j, k - 1),
+                        (i, j, k + 1)):
+            if 0 <= a < nx and 0 <= b < ny and 0 <= c < nz and not touched[a, b, c]:
+                touched[a, b, c] = True
+                cell_vol = eps_s[a, b, c] * fluid_volume[a, b, c]
+                eps_s[a, b, c] = cell_vol
+                for d in range(3):
+                    v_s[a, b, c, d] = cell_vol * v_s[a, b, c, d]
+    vol, mom = eps_s, v_s  # at the touched cells
     nb = np.empty((6, 3), dtype=np.int64)
     share = np.empty(6)
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                if not overfull[i, j, k]:
+    for o in range(n_over):
+        i, j, k = over[o, 0], over[o, 1], over[o, 2]
+        excess = vol[i, j, k] - limit * fluid_volume[i, j, k]
+        count = 0
+        total = 0.0
+        for d in range(3):
+            for side in range(2):
+                a, b, c = i, j, k
+                if d == 0:
+                    a += 2 * side - 1
+                    open_area = ax[i + side, j, k]
+                elif d == 1:
+                    b += 2 * side - 1
+                    open_area = ay[i, j + side, k]
+                else:
+                    c += 2 * side - 1
+                    open_area = az[i, j, k + side]
+                if a < 0 or b < 0 or c < 0 or a >= nx or b >= ny or c >= nz:
                     continue
-                excess = vol[i, j, k] - room_cap[i, j, k]
-                count = 0
-                total = 0.0
-                for d in range(3):
-                    for side in range(2):
-                        a, b, c = i, j, k
-                        if d == 0:
-                            a += 2 * side - 1
-                            open_area = ax[i + side, j, k]
-                        elif d == 1:
-                            b += 2 * side - 1
-                            open_area = ay[i, j + side, k]
-                        else:
-                            c += 2 * side - 1
-                            open_area = az[i, j, k + side]
-                        if a < 0 or b < 0 or c < 0 or a >= nx or b >= ny or c >= nz:
-                            continue
-                        area = open_area * face_areas[d]
-                        if area > 0 and room_cap[a, b, c] - vol[a, b, c] > 0:
-                            nb[count, 0], nb[count, 1], nb[count, 2] = a, b, c
-                            share[count] = area
-                            total += area
-                            count += 1
-                for q in range(count):
-                    a, b, c = nb[q, 0], nb[q, 1], nb[q, 2]
-                    moved = min(excess * (share[q] / total), room_cap[a, b, c] - vol[a, b, c])
-                    vol[a, b, c] += moved
-                    vol[i, j, k] -= moved
-                    for d in range(3):
-                        mom[a, b, c, d] += moved * v_s[i, j, k, d]
-                        mom[i, j, k, d] -= moved * v_s[i, j, k, d]
-    eps_new = np.zeros((nx, ny, nz))
-    v_new = np.zeros((nx, ny, nz, 3))
+                area = open_area * face_areas[d]
+                if area > 0 and limit * fluid_volume[a, b, c] - vol[a, b, c] > 0:
+                    nb[count, 0], nb[count, 1], nb[count, 2] = a, b, c
+                    share[count] = area
+                    total += area
+                    count += 1
+        for p in range(count):
+            a, b, c = nb[p, 0], nb[p, 1], nb[p, 2]
+            moved = min(excess * (share[p] / total), limit * fluid_volume[a, b, c] - vol[a, b, c])
+            vol[a, b, c] += moved
+            vol[i, j, k] -= moved
+            for d in range(3):
+                mom[a, b, c, d] += moved * v_over[o, d]
+                mom[i, j, k, d] -= moved * v_over[o, d]
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
-                if fluid_volume[i, j, k] > 0:
-                    eps_new[i, j, k] = vol[i, j, k] / fluid_volume[i, j, k]
-                if vol[i, j, k] > 0:
+                fv = fluid_volume[i, j, k]
+                if touched[i, j, k]:
+                    cell_vol = vol[i, j, k]
+                else:
+                    cell_vol = eps_s[i, j, k] * fv
                     for d in range(3):
-                        v_new[i, j, k, d] = mom[i, j, k, d] / vol[i, j, k]
-    return eps_new, v_new
+                        v_s[i, j, k, d] = cell_vol * v_s[i, j, k, d]
+                eps_s[i, j, k] = cell_vol / fv if fv > 0 else 0.0
+                for d in range(3):
+                    v_s[i, j, k, d] = v_s[i, j, k, d] / cell_vol if cell_vol > 0 else 0.0
+    return eps_s, v_s
 
 
 @njit(cache=True, error_model="numpy")
