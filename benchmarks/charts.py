@@ -138,7 +138,9 @@ def run_point(scene, t_end, t_avg, /, **inputs):
                    mean_dt=float(t[-1]) / len(t) if len(t) else float("nan"), max_solids_fraction=largest,
                    overshoot=largest / scene.particles.stress.eps_cp - 1.0)
         if len(t) > 8:  # seconds per step once the JIT and the first factorisations are behind
-            row["seconds_per_step"] = float(np.median(np.diff(monitors["wall_time"][4:])))
+            # (over the span: each monitors row's wall time carries only four digits)
+            wall = monitors["wall_time"]
+            row["seconds_per_step"] = float((wall[-1] - wall[4]) / (len(wall) - 5))
         weight = sim.bed_weight_per_area()
         late = t > t_avg
         if weight and late.any():
@@ -151,7 +153,7 @@ def run_point(scene, t_end, t_avg, /, **inputs):
         if sim.profile_time > 0:
             row["bed_height"] = bed_height(z, prof)
     _journal(row)
-    return row, (z, prof)
+    return row, (z, prof) if row["status"] == "completed" else None  # a blown-up run has no profile to compare
 
 
 def _journal(row):
@@ -229,8 +231,6 @@ def sweep_accuracy(setting, out, meta):
             runs.append((row, prof))
         ref_row, ref_prof = runs[-1]
         for row, prof in runs:
-            if row["status"] != "completed":  # a blown-up run has no errors to chart
-                prof = None
             row["dp_error"] = abs(row.get("dp_over_weight", np.nan) - 1.0)
             if row is not ref_row:  # the finest run is the reference of these two, not a point on them
                 row["bed_height_error"] = abs(row.get("bed_height", np.nan) / ref_row.get("bed_height", np.nan) - 1.0)
@@ -291,7 +291,8 @@ STAIRCASE = {
 def sweep_staircase(setting, out, meta):
     rows = []
     for name, (t_end, t_avg, cell_sizes) in STAIRCASE[setting].items():
-        build = example(name).build
+        module = example(name)
+        build = module.build
         warm_up(build(cell=cell_sizes[0], t_end=t_end))
         runs = []
         for cell in cell_sizes:
@@ -301,21 +302,23 @@ def sweep_staircase(setting, out, meta):
                 _log(f"  staircase {name} cell {cell} m {mode}: {row['status']}, fluid volume "
                      f"{row.get('fluid_volume', float('nan')):.5g} m³, {row['wall_time']:.1f} s")
                 runs.append(row)
-        staircase_errors(runs, example(name), discharges=bool(scene.references.get("beverloo_discharge_rate")))
+        staircase_errors(runs, module, discharges=bool(module.scene.references.get("beverloo_discharge_rate")))
         rows += runs
     return finish("staircase", out, rows, meta)
 
 
 def staircase_errors(runs, module, discharges):
     """Each run's errors: held volume against the vessel's (πR²H for a cylinder the example meshes at
-    each cell size, else the STL polyhedron's, which exact cut cells hold to round-off), the pressure
-    drop against the bed weight (beds) or the discharge rate against the finest cut-cell run (hoppers)."""
-    exact = [r["fluid_volume"] for r in runs if r["cut_cells"] == "exact" and "fluid_volume" in r]
+    each cell size, else the volume the example's surface encloses, which exact cut cells hold to
+    round-off), the pressure drop against the bed weight (beds) or the discharge rate against the
+    finest cut-cell run (hoppers)."""
     if hasattr(module, "RADIUS") and hasattr(module, "HEIGHT"):
-        exact = [np.pi * module.RADIUS ** 2 * module.HEIGHT]
+        vessel = np.pi * module.RADIUS ** 2 * module.HEIGHT
+    else:
+        vessel = module.scene.geometry.enclosed_fluid_volume
     finest = min((r for r in runs if r["cut_cells"] == "exact"), key=lambda r: r["cell"], default=None)
     for row in runs:
-        row["volume_error"] = abs(row.get("fluid_volume", np.nan) / np.median(exact) - 1.0) if exact else np.nan
+        row["volume_error"] = abs(row.get("fluid_volume", np.nan) / vessel - 1.0)
         if not discharges:
             row["dp_error"] = abs(row.get("dp_over_weight", np.nan) - 1.0)
         elif finest is not None and finest.get("discharge_rate") and row is not finest:

@@ -46,8 +46,16 @@ class MPPIC:
         return dt
 
     def initial_state(self, **kwargs) -> GasState:
-        """Gas state whose ε_g already holds the parcels, so the first step sees no sudden ∂ε_g/∂t."""
+        """Gas state whose ε_g already holds the parcels, so the first step sees no sudden ∂ε_g/∂t.
+        Raises `CouplingError` when the seeded parcels already overfill a cell (too few of them)."""
         eps_s = self.deposit()[0]
+        if eps_s.size and eps_s.max() > 1.0:  # nothing has moved yet: the parcels are too heavy for the cells
+            where = tuple(int(v) for v in np.unravel_index(np.argmax(eps_s), eps_s.shape))
+            cell_volume = float(self.particles.cells.fluid_volume[where])
+            raise CouplingError(
+                f"solids fraction {eps_s.max():.3g} > 1 in cell {where} before the first step: the seeded parcels "
+                f"are too few for the grid (a parcel holds {float(np.max(self.parcels.volume)):.3g} m^3 of solids, "
+                f"that cell {cell_volume:.3g} m^3 of fluid); seed more parcels per cell (at least ~3 per bed cell)")
         return self.gas.initial_state(eps_g=np.clip(1.0 - eps_s, MIN_GAS_FRACTION, 1.0), **kwargs)
 
     def deposit(self, appended: int | None = None):
@@ -63,12 +71,6 @@ class MPPIC:
         eps_s, v_s, beta, v_face = self.fields if self.fields is not None else self.deposit()
         if eps_s.size and eps_s.max() > 1.0:
             where = tuple(int(v) for v in np.unravel_index(np.argmax(eps_s), eps_s.shape))
-            if state.n_steps == 0:  # nothing has moved yet: the parcels are too heavy for the cells
-                cell_volume = float(self.particles.cells.fluid_volume[where])
-                raise CouplingError(
-                    f"solids fraction {eps_s.max():.3g} > 1 in cell {where} before the first step: the seeded parcels "
-                    f"are too few for the grid (a parcel holds {float(np.max(self.parcels.volume)):.3g} m^3 of solids, "
-                    f"that cell {cell_volume:.3g} m^3 of fluid); seed more parcels per cell (at least ~3 per bed cell)")
             raise CouplingError(f"solids fraction {eps_s.max():.3g} > 1 in cell {where} at t = {state.time:.6g} s: "
                                 f"the solid-stress model did not hold the packing (the run blew up)")
         eps_g = np.clip(1.0 - eps_s, MIN_GAS_FRACTION, 1.0)

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .boundary import BoundaryError, SurfaceInflow, SurfaceOutlet
+from .boundary import BoundaryError, SurfaceInflow, SurfaceOutlet, resolve_facets
 from .coupling import MPPIC
 from .cutcell import cut_cells, staircase_geometry
 from .gas import GasProperties, GasSolver
@@ -111,10 +111,12 @@ class Scene:
         geom = self.geometry if self.geometry is not None else empty_geometry()
         boundaries, settings = self.boundaries, self.particles
         if self.cut_cells == "staircase" and geom.n_facets:
+            original = geom
             geom, parent = staircase_geometry(self.grid, geom)
-            boundaries = tuple(_on_staircase(b, parent) for b in boundaries)
-            if settings.outlet_facets is not None and not isinstance(settings.outlet_facets, str):
-                settings = replace(settings, outlet_facets=np.asarray(settings.outlet_facets, dtype=bool)[parent])
+            boundaries = tuple(replace(b, facets=_on_staircase(b.facets, original, parent))
+                               if isinstance(b, (SurfaceInflow, SurfaceOutlet)) else b for b in boundaries)
+            if settings.outlet_facets is not None:
+                settings = replace(settings, outlet_facets=_on_staircase(settings.outlet_facets, original, parent))
         cells = cut_cells(self.grid, geom)
         gas = GasSolver(cells, geom, self.gas, gravity=self.gravity, boundaries=boundaries,
                         periodic=self.periodic, embedded_wall=self.embedded_wall)
@@ -199,9 +201,7 @@ class Scene:
         return points
 
 
-def _on_staircase(patch, parent):
-    """A surface patch given by a facet mask of the original geometry, as a mask of its staircase
-    facets (``parent``: the original facet each stands for); tag names carry over by themselves."""
-    if isinstance(patch, (SurfaceInflow, SurfaceOutlet)) and not isinstance(patch.facets, str):
-        return replace(patch, facets=np.asarray(patch.facets, dtype=bool)[parent])
-    return patch
+def _on_staircase(facets, geom, parent):
+    """Facets of ``geom`` (a mask or a tag name) as facets of its staircase (``parent``: the original
+    facet each staircase facet stands for); tag names carry over by themselves."""
+    return facets if isinstance(facets, str) else resolve_facets(geom, facets)[parent]

@@ -36,11 +36,17 @@ def rows_of(out, name):
 def test_every_point_is_a_recorded_run_and_every_chart_shows_it(charts, name):
     import matplotlib.image
 
+    import json
+
     rows = rows_of(charts, name)
     assert rows
+    with open(charts / "runs.jsonl") as fh:
+        journal = [json.loads(line) for line in fh]
+    recorded = {(j["sweep"], j.get("scene"), f"{j['wall_time']:.6g}") for j in journal}  # as the CSV writes it
     for r in rows:
-        assert float(r["wall_time"]) > 0 and float(r["cells"]) > 0
-        assert r["status"] in ("completed", "blown up") and r["machine"] and r["date"]
+        assert float(r["wall_time"]) > 0 and float(r["cpu_time"]) > 0
+        assert r["status"] in ("completed", "blown up") and r["machine"] and r["date"] and r["code_commit"]
+        assert (r["sweep"], r.get("scene"), r["wall_time"]) in recorded, r  # the run as it finished
     image = matplotlib.image.imread(str(charts / f"{name}.png"))
     assert image.shape[0] > 200 and image[..., :3].std() > 0.05  # not a blank canvas
 
@@ -56,14 +62,20 @@ def test_stability_map_shows_snider_failing_and_garg_case_1a_holding(charts):
 
 def test_cut_cells_hold_the_vessel_volume_better_than_the_staircase(charts):
     rows = rows_of(charts, "staircase")
-    for scene in {r["scene"] for r in rows}:
-        error = {r["cut_cells"]: float(r["volume_error"]) for r in rows if r["scene"] == scene}
-        assert error["exact"] < 0.5 * error["staircase"], (scene, error)
+    for scene, cell in {(r["scene"], r["cell"]) for r in rows}:
+        error = {r["cut_cells"]: float(r["volume_error"]) for r in rows if (r["scene"], r["cell"]) == (scene, cell)}
+        assert error["exact"] < 0.5 * error["staircase"], (scene, cell, error)
+        if scene == "hopper":  # an STL polyhedron: exact cut cells hold the volume it encloses to round-off
+            assert error["exact"] < 1e-12, error
 
 
 def test_accuracy_rows_carry_errors_and_scaling_an_exponent(charts):
     accuracy = [r for r in rows_of(charts, "accuracy") if r["status"] == "completed"]
     assert len(accuracy) >= 4 and all(np.isfinite(float(r["dp_error"])) for r in accuracy)
+    for r in accuracy:
+        if r["bed_height_error"] != "":  # every completed run but each scene's reference (its finest)
+            assert np.isfinite(float(r["bed_height_error"])) and np.isfinite(float(r["profile_error"])), r
+    assert sum(r["bed_height_error"] != "" for r in accuracy) >= len(accuracy) - 2
     scaling = rows_of(charts, "scaling")
     for kind in ("cells", "parcels"):  # 8x the cells (parcels fixed) or 16x the parcels (grid fixed) cost more
         mine = sorted((r for r in scaling if r["varied"] == kind), key=lambda r: float(r[kind]))

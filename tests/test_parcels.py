@@ -406,6 +406,46 @@ def test_deposit_conserves_drag(name, threshold):
         assert abs(float((beta_vs[d] * phase.face_volume[d]).sum()) - coef @ parcels.velocity[:, d]) <= 1e-12 * scale
 
 
+@pytest.mark.parametrize("name,threshold", CASES)
+def test_advance_deposits_what_a_full_deposit_gives(name, threshold):
+    """`advance` scatters each parcel at its new position as it moves it: the fields that
+    ``deposit(parcels, appended=k)`` then returns (k parcels appended since, as an inlet adds them)
+    are those of a fresh ``deposit(parcels)``, bit for bit, next to the wall and in small cells."""
+    geom, cells, parcels = dense_wall_parcels(name, threshold)
+    phase = ParticlePhase(cells, geom, ParticleSettings(stress=StressModel("garg")))
+    u, p, _, _ = zero_gas(cells)
+    eps_s, v_s, _, _ = phase.deposit(parcels)
+    phase.advance(parcels, 2e-4, u, p, eps_s, v_s, RHO_G, MU_AIR, (0.0, 0.0, -G))
+    extra = Parcels(parcels.position[:50].copy(), -parcels.velocity[:50], parcels.diameter[:50], parcels.density[:50],
+                    parcels.weight[:50])
+    for field in ("position", "velocity", "diameter", "density", "weight", "status", "drag"):
+        setattr(parcels, field, np.concatenate([getattr(parcels, field), getattr(extra, field)]))
+    fused = phase.deposit(parcels, appended=50)
+    fresh = phase.deposit(parcels)
+    for a, b in zip((fused[0], fused[1], *fused[2], *fused[3]), (fresh[0], fresh[1], *fresh[2], *fresh[3])):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ParcelError, match="none is pending"):
+        phase.deposit(parcels, appended=0)
+
+
+def test_case_1a_acts_only_in_packs_held_by_a_wall():
+    """`wall_supported_packs`, gravity along −z in a closed 8³ box: a packed column standing on the
+    floor is held (with its 26-neighbours), a packed blob floating in the middle is not, nor is a
+    column against the roof (gravity pulls it off)."""
+    cells = cp.cut_cells(cp.Grid((0, 0, 0), (1, 1, 1), (8, 8, 8)), cp.empty_geometry())
+    phase = ParticlePhase(cells, cp.empty_geometry())
+    packed = np.zeros((8, 8, 8), dtype=bool)
+    packed[1, 1, 0:3] = True  # on the floor
+    packed[5:7, 5:7, 3:5] = True  # floating
+    packed[1, 6, 6:8] = True  # under the roof
+    held = phase.wall_supported_packs(packed, (0.0, 0.0, -9.81))
+    expected = np.zeros_like(packed)
+    expected[0:3, 0:3, 0:4] = True  # the floor column and its 26-neighbours
+    np.testing.assert_array_equal(held, expected)
+    flipped = phase.wall_supported_packs(packed, (0.0, 0.0, 9.81))  # now the roof holds its column
+    assert flipped[1, 6, 7] and flipped[1, 6, 5] and not flipped[1, 1, 0] and not flipped[5, 5, 3]
+
+
 def test_merged_sliver_cells_get_their_groups_drag():
     """A wall 0.02 cells past a grid plane leaves a layer of slivers (κ = 0.02) merged into the layer
     below.  Parcels fill only x < 5h, so none of their weights reach the slivers' y-faces: the gas
@@ -425,7 +465,7 @@ def test_merged_sliver_cells_get_their_groups_drag():
     phase = ParticlePhase(cells, geom)
     _, _, beta, _ = phase.deposit(parcels)
     sliver, beside = beta[1][6, 2:-2, 2:-2], beta[1][5, 2:-2, 2:-2]
-    assert sliver.min() > 0.1 * beside.mean()
+    assert beside.min() > 0  # (so the equality below is not 0 = 0)
     np.testing.assert_allclose(sliver, beside, rtol=1e-12)
     assert float((beta[1] * phase.face_volume[1]).sum()) == pytest.approx((parcels.drag * parcels.volume).sum(), rel=1e-12)
 

@@ -88,7 +88,9 @@ def test_a_blow_up_stops_with_time_cell_and_field_and_keeps_the_checkpoint(tmp_p
 
 def test_too_few_parcels_for_the_grid_is_named_before_the_first_step(tmp_path):
     """20 parcels for the 8 × 6 bed cells: each carries more solids than a cell holds, so the first
-    deposit exceeds ε_s = 1; the error says so (and how to fix it), not that the stress model failed."""
+    deposit exceeds ε_s = 1; the error says so (and how to fix it) when the run is set up, before any
+    output is written, not that the stress model failed."""
     few = small_bed(solids=cp.Solids(((0, 0, 0), (0.04, 0.03, 0.005)), 0.5, 1e-3, 2500.0, parcels=20))
-    with pytest.raises(cp.SimulationError, match=r"before the first step: the seeded parcels are too few .*seed more"):
-        cp.Simulation(few, str(tmp_path), progress=False).run()
+    with pytest.raises(cp.CouplingError, match=r"before the first step: the seeded parcels are too few .*seed more"):
+        cp.Simulation(few, str(tmp_path), progress=False)
+    assert not os.listdir(tmp_path)
