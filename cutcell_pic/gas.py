@@ -74,7 +74,9 @@ class GasSolver:
     boundaries : box-face patches (Wall, Inflow, PressureOutlet) and surface patches
         (SurfaceInflow, SurfaceOutlet); unnamed box faces are no-slip walls
     periodic : axes ("x", "y", "z") that wrap around (the geometry must be periodic too)
-    embedded_wall : "no-slip" or "free-slip" for the gas on the geometry's surface
+    embedded_wall : "no-slip" or "free-slip" for the gas on the geometry's surface; behind
+        free-slip walls the faces between small cells move with the face between their merge
+        targets (`_small_cell_face_ties`)
     pressure_solver : "direct" (sparse LU, then CG preconditioned by the last LU while it works),
         "amg" (CG preconditioned by a smoothed-aggregation multigrid V-cycle, pyamg: O(N) per
         solve, where LU fill grows as N^{4/3} and its factorization as N^2), or "auto": direct
@@ -117,6 +119,8 @@ class GasSolver:
         self._setup_faces()
         self._setup_stencils()
         self._setup_pressure_unknowns(merge_small_cells)
+        self.face_ties = [_small_cell_face_ties(cells, self.active[d], d) if self.slip_walls else None
+                          for d in range(3)]
         self._setup_surface(surface_patches)
         self._check_mass_balance_possible()
         self.pressure_solver = pressure_solver
@@ -459,6 +463,8 @@ class GasSolver:
         momentum_seconds = 0.0
         for d in range(3):
             momentum_seconds += self._predict_component(d, state, u_star[d], a_face[d], eps_f[d], beta[d], v_s[d], dt)
+            if self.face_ties[d] is not None:
+                _tie_faces(u_star[d], a_face[d], eps_f[d], *self.face_ties[d])
         self._apply_boundary_velocity(u_star, eps_f)
         out_coef = self._predict_outflow(state, u_star, a_face, eps_f, beta, dt)
         coef = [np.zeros(face_shape(shape, d)) for d in range(3)]
@@ -749,6 +755,66 @@ class GasSolver:
         flux = self.aperture[axis] * self.face_areas[axis] * eps_f * state.u[axis]
         return float(np.take(flux, index, axis=axis).sum())
 
+
+
+def _small_cell_face_ties(cells, active, d):
+    """The d-faces between two small cells whose merge targets are d-neighbours, each with the
+    face between those targets (its parent), for `_tie_faces`; None when there are none.
+
+    Behind a free-slip wall nothing but its small open faces connects a sliver's gas to the rest:
+    without drag (no parcel reaches it) its face velocities answer the pressure gradient alone and
+    race ahead of the merged cell they belong to (18-40 m/s beside 3 m/s in the 30°-rotated bed).
+    Returns flat indices (child faces, their distinct parents, each child's position among the
+    parents) and the face control volumes 0.5 (κ_L + κ_R) of children and of parents.
+    """
+    shape = cells.grid.shape
+    kappa = cells.volume_fraction
+    target = cells.merge_target.reshape(shape)
+    lo = [slice(None)] * 3
+    hi = [slice(None)] * 3
+    lo[d], hi[d] = slice(0, -1), slice(1, None)
+    own = np.arange(kappa.size).reshape(shape)
+    t_lo, t_hi = target[tuple(lo)], target[tuple(hi)]
+    step = np.zeros(3, dtype=np.int64)
+    step[d] = 1
+    a_lo, a_hi = np.unravel_index(np.maximum(t_lo, 0), shape), np.unravel_index(np.maximum(t_hi, 0), shape)
+    neighbours = np.all([a_hi[e] - a_lo[e] == step[e] for e in range(3)], axis=0)
+    merged = (t_lo != own[tuple(lo)]) & (t_hi != own[tuple(hi)])
+    face_shape_d = face_shape(shape, d)
+    child_ijk = [np.arange(n) for n in shape]
+    child_ijk[d] = np.arange(1, shape[d])
+    child = np.ravel_multi_index(np.meshgrid(*child_ijk, indexing="ij"), face_shape_d)
+    parent = np.ravel_multi_index(a_hi, face_shape_d)
+    tie = (t_lo >= 0) & (t_hi >= 0) & neighbours & merged
+    child, parent = child[tie], parent[tie]
+    flat_active = active.ravel()
+    keep = flat_active[child] & flat_active[parent]
+    child, parent = child[keep], parent[keep]
+    if not child.size:
+        return None
+    pad = np.concatenate([np.zeros_like(np.take(kappa, [0], axis=d)), kappa, np.zeros_like(np.take(kappa, [0], axis=d))], axis=d)
+    volume = (0.5 * (np.take(pad, np.arange(shape[d] + 1), axis=d) + np.take(pad, np.arange(1, shape[d] + 2), axis=d))).ravel()
+    parents, slot = np.unique(parent, return_inverse=True)
+    return child, parents, slot, volume[child], volume[parents]
+
+
+def _tie_faces(u_d, a_face_d, eps_f_d, child, parents, slot, child_volume, parent_volume):
+    """Tied faces (`_small_cell_face_ties`) move as one face: each parent and its children take
+    their gas-mass-weighted mean velocity ū = Σ ε V u / Σ ε V (so Σ ρ ε V u is kept exactly) and
+    the merged face's projection coefficient ε / a = Σ ε V / Σ a V (a = ρ ε / Δt + β), so the
+    pressure correction moves them together as well."""
+    u = u_d.reshape(-1)
+    a = a_face_d.reshape(-1)
+    e = eps_f_d.reshape(-1)
+    n = len(parents)
+    m_child, m_parent = e[child] * child_volume, e[parents] * parent_volume
+    mass = np.bincount(slot, weights=m_child, minlength=n) + m_parent
+    momentum = np.bincount(slot, weights=m_child * u[child], minlength=n) + m_parent * u[parents]
+    inertia = np.bincount(slot, weights=a[child] * child_volume, minlength=n) + a[parents] * parent_volume
+    u[parents] = momentum / mass
+    u[child] = u[parents][slot]
+    a[parents] = e[parents] * inertia / mass
+    a[child] = e[child] * (inertia / mass)[slot]
 
 
 def _cell_mean(face_array, d):

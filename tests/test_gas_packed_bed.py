@@ -171,3 +171,37 @@ def test_tilted_bed_merging_error_is_first_order(merged_errors):
     e8, e16 = merged_errors[8], merged_errors[16]
     assert abs(e8) < 0.02 and abs(e16) < 0.02, (e8, e16)
     assert 1.5 < e8 / e16 < 2.5, (e8, e16)
+
+
+def test_tied_small_cell_faces_move_as_one_face(tilted_column):
+    """Free-slip walls tie the faces between small cells to the face between their merge targets
+    (`_small_cell_face_ties`): after `_tie_faces` every tied set has one velocity, their gas-mass
+    weighted mean, so Σ ε V u over the faces is unchanged (to 1e-14 of Σ ε V |u|), and one
+    projection coefficient ε/a = Σ ε V / Σ a V; untied faces are left as they were."""
+    from cutcell_pic.gas import _tie_faces
+
+    grid = tilted_grid(tilted_column, 16)
+    cells = cp.cut_cells(grid, tilted_column)
+    solver = cp.GasSolver(cells, tilted_column, cp.GasProperties(density=RHO, viscosity=MU), embedded_wall="free-slip")
+    rng = np.random.default_rng(3)
+    for d in range(3):
+        child, parents, slot, v_child, v_parent = solver.face_ties[d]
+        assert len(child) > 100 and not np.isin(child, parents).any()
+        u, a, e = rng.normal(size=(3,) + solver.active[d].shape)
+        a, e = 1.0 + np.abs(a), 0.3 + 0.7 * np.abs(np.tanh(e))
+        u0, a0 = u.copy(), a.copy()
+        _tie_faces(u, a, e, child, parents, slot, v_child, v_parent)
+        flat_u, flat_e, flat_a = u.ravel(), e.ravel(), a.ravel()
+        volume = np.concatenate([v_child, v_parent])
+        faces = np.concatenate([child, parents])
+        before = np.sum(flat_e[faces] * volume * u0.ravel()[faces])
+        after = np.sum(flat_e[faces] * volume * flat_u[faces])
+        assert abs(after - before) < 1e-14 * np.sum(flat_e[faces] * volume * np.abs(u0.ravel()[faces]))
+        assert np.array_equal(flat_u[child], flat_u[parents][slot])
+        coef = flat_e / flat_a
+        assert np.allclose(coef[child], coef[parents][slot], rtol=1e-14, atol=0)
+        untied = np.ones(u.size, bool)
+        untied[faces] = False
+        assert np.array_equal(flat_u[untied], u0.ravel()[untied]) and np.array_equal(flat_a[untied], a0.ravel()[untied])
+    no_slip = cp.GasSolver(cells, tilted_column, cp.GasProperties(density=RHO, viscosity=MU), embedded_wall="no-slip")
+    assert no_slip.face_ties == [None, None, None]  # a no-slip wall's shear sets a sliver's gas speed
