@@ -10,8 +10,10 @@ and the same weights deposit parcel quantities back (conservative to round-off).
 
 Two paths give these weights.  In interior cells (`interior_cells`: the whole 3×3×3 block regular
 and open) all eight nodes count and the kernels compute the plain trilinear weights in place
-(`plain_corner`, `trilinear_node`, `gather_plain`), with no node lists.  Elsewhere `wall_stencil`
-lists the nodes that count for all four lattices at once (`gather_rows` reads them).  Hot helpers
+(`plain_corner`, `trilinear_node`, `gather_plain`), with no node lists; so do they, renormalized, at
+a point elsewhere whose eight nodes all count on every lattice (`counts_all_nodes`: the same numbers
+as the node lists, bit for bit).  Elsewhere `wall_stencil` lists the nodes that count for all four
+lattices at once (`gather_rows` reads them).  Hot helpers
 take scalars where they can: per-parcel calls that pass many arrays pay numba's reference counts.
 """
 
@@ -106,14 +108,21 @@ def _plain_axis(s, face_axis):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def plain_corner(s0, s1, s2, lattice, shape):
+def plain_corner(s0, s1, s2, lattice, shape, clamp):
     """Lower corner (i0, j0, k0), fractions (fx, fy, fz) and node counts (sy, sz) of the eight
     trilinear nodes of a lattice around the point s (-1: cell centres, d: the d-faces), with no
-    wall or box checks (interior cells)."""
-    i0, fx = _plain_axis(s0, lattice == 0)
-    j0, fy = _plain_axis(s1, lattice == 1)
-    k0, fz = _plain_axis(s2, lattice == 2)
-    return i0, j0, k0, fx, fy, fz, shape[1] + (1 if lattice == 1 else 0), shape[2] + (1 if lattice == 2 else 0)
+    wall checks; with ``clamp`` the nodes clamped at the box as `_wall_weights` clamps them
+    (`_axis_nodes`), else with no box checks either (interior cells)."""
+    sy, sz = shape[1] + (1 if lattice == 1 else 0), shape[2] + (1 if lattice == 2 else 0)
+    if clamp:
+        i0, fx = _axis_nodes(s0 if lattice == 0 else s0 - 0.5, shape[0] + (1 if lattice == 0 else 0))
+        j0, fy = _axis_nodes(s1 if lattice == 1 else s1 - 0.5, sy)
+        k0, fz = _axis_nodes(s2 if lattice == 2 else s2 - 0.5, sz)
+    else:
+        i0, fx = _plain_axis(s0, lattice == 0)
+        j0, fy = _plain_axis(s1, lattice == 1)
+        k0, fz = _plain_axis(s2, lattice == 2)
+    return i0, j0, k0, fx, fy, fz, sy, sz
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -260,14 +269,55 @@ def interior_cells(kappa, ax, ay, az):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def gather_plain(pack, s0, s1, s2, lattice, shape):
-    """`gather_rows` over the eight plain trilinear nodes of a lattice around the point s."""
-    i0, j0, k0, fx, fy, fz, sy, sz = plain_corner(s0, s1, s2, lattice, shape)
+def gather_plain(pack, s0, s1, s2, lattice, shape, renormalize):
+    """`gather_rows` over the eight plain trilinear nodes of a lattice around the point s; with
+    ``renormalize`` as `_wall_weights` weighs them where they all count: clamped at the box
+    (`plain_corner`) and divided by their sum (`plain_weight`)."""
+    i0, j0, k0, fx, fy, fz, sy, sz = plain_corner(s0, s1, s2, lattice, shape, renormalize)
+    inv_total = 1.0 / trilinear_total(fx, fy, fz) if renormalize else 1.0
     g = (0.0, 0.0, 0.0, 0.0)
     for q in range(8):
         row, wq = trilinear_node(q, i0, j0, k0, fx, fy, fz, sy, sz)
-        g = _plus_row(g, wq, pack, row)
+        g = _plus_row(g, plain_weight(wq, inv_total, renormalize), pack, row)
     return g
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def trilinear_total(fx, fy, fz):
+    """Σ_q of the eight trilinear weights, summed in node order as `_wall_weights` sums them (1 up
+    to round-off)."""
+    total = 0.0
+    for q in range(8):
+        total += trilinear_node(q, 0, 0, 0, fx, fy, fz, 0, 0)[1]
+    return total
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def plain_weight(wq, inv_total, renormalize):
+    """w_q, or w_q / Σw (as w_q · (1/Σw), the product `_wall_weights` forms) with ``renormalize``."""
+    return wq * inv_total if renormalize else wq
+
+
+BLOCK_BITS = 0b11011 | 0b11011 << 9  # the 2×2×2 nodes above offset (-1, -1, -1) in a `node_masks` entry
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def counts_all_nodes(s0, s1, s2, ci, cj, ck, shape, nodes):
+    """True when every lattice's eight trilinear nodes (clamped at the box) around the point s in cell
+    (ci, cj, ck) count (``nodes``: the `node_masks`).  Then `wall_stencil` would list them all (less
+    those of weight zero) and weigh them w_q / Σw: the plain weights with ``renormalize`` (in
+    `gather_plain`) give the same numbers bit for bit, without the node lists.  Holds in most
+    regular cells next to a wall for the half of the cell facing away from it, and in the cells
+    along the box faces."""
+    for r in range(4):
+        i0, j0, k0, _, _, _, _, _ = plain_corner(s0, s1, s2, r - 1, shape, True)
+        di, dj, dk = i0 - ci, j0 - cj, k0 - ck  # the corner's offset from the cell: −1 or 0 for a 2×2×2 block
+        if di < -1 or di > 0 or dj < -1 or dj > 0 or dk < -1 or dk > 0:
+            return False
+        shift = (di + 1) * 9 + (dj + 1) * 3 + (dk + 1)
+        if (nodes[ci, cj, ck, r] >> shift) & BLOCK_BITS != BLOCK_BITS:
+            return False
+    return True
 
 
 @njit(cache=True, error_model="numpy")

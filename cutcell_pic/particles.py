@@ -25,11 +25,11 @@ from numba import njit
 from .cutcell import REGULAR, CutCells
 from .drag import drag_law_id, drag_per_volume
 from .errors import CutCellPicError
-from .interpolate import (gather_plain, gather_rows, grid_coordinates, interior_cells, node_masks, plain_corner,
-                          trilinear_node, wall_stencil)
+from .interpolate import (counts_all_nodes, gather_plain, gather_rows, grid_coordinates, interior_cells, node_masks,
+                          plain_corner, plain_weight, trilinear_node, trilinear_total, wall_stencil)
 from .stress import GARG, StressModel, corrected_component, stress_scale
-from .walls import (BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, count_crossings, facet_free_blocks,
-                    meets_no_wall, periodic_image, wall_step)
+from .walls import (BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, count_crossings, meets_no_wall, periodic_image,
+                    wall_clearance, wall_step)
 
 
 MIN_SEED_FRACTION = 0.05  # cells with less fluid get no parcel at seeding
@@ -286,7 +286,7 @@ class ParticlePhase:
         self.aperture = cells.area_fraction
         self.nodes = node_masks(self.kappa, *self.aperture)
         self.interior = interior_cells(self.kappa, *self.aperture)
-        self.free_block = facet_free_blocks(cells.facet_ptr, self.kappa)
+        self.clearance = wall_clearance(cells.facet_ptr, self.kappa)
         self.everywhere = np.ones(self.kappa.shape, dtype=np.bool_)  # case 1a unrestricted (or not used)
         self._seats = {}  # gravity → the cells a pack can rest on (`wall_supported_packs`)
         nx, ny, nz = grid.shape
@@ -467,7 +467,7 @@ class ParticlePhase:
         self._clear_sums()
         n_left = _advance(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.density,
                           parcels.drag, parcels.status, float(dt), self.lo, self.inv_h, self.shape, self.kappa,
-                          self.nodes, self.interior, self.free_block, packs[0], packs[1], packs[2], pack_c,
+                          self.nodes, self.interior, self.clearance, packs[0], packs[1], packs[2], pack_c,
                           self.drag_id, float(rho_g), float(mu_g), np.asarray(gravity, dtype=float),
                           stress.parameters(), mode, walls, *self._sums)
         self._advanced = True
@@ -796,7 +796,7 @@ def _spread_overfull(eps_s, v_s, kappa, fluid_volume, ax, ay, az, face_areas, li
 def _deposit(position, velocity, weight, diameter, drag, status, first, lo, inv_h, shape, nodes, interior, cell_sums,
              face_sums):
     """Add the active parcels from index ``first`` on to the sums with their interpolation weights
-    (`_scatter_plain_all` in interior cells, `_scatter_listed` elsewhere)."""
+    (`_scatter_plain_all` where all eight nodes of every lattice count, `_scatter_listed` elsewhere)."""
     dims = (shape[0], shape[1], shape[2])  # a tuple: each array a call takes costs two reference counts
     idx = np.empty(32, dtype=np.int64)
     w = np.empty(32)
@@ -807,8 +807,12 @@ def _deposit(position, velocity, weight, diameter, drag, status, first, lo, inv_
         s0, s1, s2, ci, cj, ck = grid_coordinates(position[n, 0], position[n, 1], position[n, 2], lo, inv_h, dims)
         vp = _parcel_volume(weight[n], diameter[n])
         v = (velocity[n, 0], velocity[n, 1], velocity[n, 2])
+        # three branches, so that ``renormalize`` is a constant in each (a run-time flag costs the
+        # interior parcels ~10 %)
         if interior[ci, cj, ck]:
-            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, dims, vp, drag[n] * vp, v)
+            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, dims, vp, drag[n] * vp, v, False)
+        elif counts_all_nodes(s0, s1, s2, ci, cj, ck, dims, nodes):
+            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, dims, vp, drag[n] * vp, v, True)
         else:
             wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
             _scatter_listed(cell_sums, face_sums, idx, w, m, vp, drag[n] * vp, v)
@@ -823,14 +827,14 @@ def _parcel_volume(weight, diameter):
 # The scatter helpers take the parcel's values as scalars and tuples: the kernels cannot tell the
 # sums from the parcel arrays, and would reload those after every store to the sums.
 @njit(cache=True, inline="always", error_model="numpy")
-def _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, shape, vp, coef, v):
-    """A parcel at s in an interior cell, with volume vp, coef = β̃ V_p and velocity v (a 3-tuple),
-    to the plain trilinear nodes: cell_sums (cells, 4) get w V_p and w V_p v; per axis d,
-    face_sums[d] (d-faces, 2) get w β̃ V_p and w β̃ V_p v_d."""
-    _scatter_plain(cell_sums, s0, s1, s2, -1, shape, vp, v)
-    _scatter_plain(face_sums[0], s0, s1, s2, 0, shape, coef, (v[0],))
-    _scatter_plain(face_sums[1], s0, s1, s2, 1, shape, coef, (v[1],))
-    _scatter_plain(face_sums[2], s0, s1, s2, 2, shape, coef, (v[2],))
+def _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, shape, vp, coef, v, renormalize):
+    """A parcel at s whose nodes all count (an interior cell, or ``renormalize``: `counts_all_nodes`),
+    with volume vp, coef = β̃ V_p and velocity v (a 3-tuple), to the plain trilinear nodes: cell_sums
+    (cells, 4) get w V_p and w V_p v; per axis d, face_sums[d] (d-faces, 2) get w β̃ V_p and w β̃ V_p v_d."""
+    _scatter_plain(cell_sums, s0, s1, s2, -1, shape, vp, v, renormalize)
+    _scatter_plain(face_sums[0], s0, s1, s2, 0, shape, coef, (v[0],), renormalize)
+    _scatter_plain(face_sums[1], s0, s1, s2, 1, shape, coef, (v[1],), renormalize)
+    _scatter_plain(face_sums[2], s0, s1, s2, 2, shape, coef, (v[2],), renormalize)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -852,12 +856,14 @@ def _add_row(sums, row, t, v):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _scatter_plain(sums, s0, s1, s2, lattice, shape, amount, v):
-    """`_add_row` of w · amount at the eight plain trilinear nodes of a lattice around the point s."""
-    i0, j0, k0, fx, fy, fz, sy, sz = plain_corner(s0, s1, s2, lattice, shape)
+def _scatter_plain(sums, s0, s1, s2, lattice, shape, amount, v, renormalize):
+    """`_add_row` of w · amount at the eight plain trilinear nodes of a lattice around the point s
+    (clamped and renormalized as in `gather_plain`)."""
+    i0, j0, k0, fx, fy, fz, sy, sz = plain_corner(s0, s1, s2, lattice, shape, renormalize)
+    inv_total = 1.0 / trilinear_total(fx, fy, fz) if renormalize else 1.0
     for q in range(8):
         row, wq = trilinear_node(q, i0, j0, k0, fx, fy, fz, sy, sz)
-        _add_row(sums, row, wq * amount, v)
+        _add_row(sums, row, plain_weight(wq, inv_total, renormalize) * amount, v)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -869,7 +875,7 @@ def _scatter_rows(sums, idx, w, base, m, amount, v):
 
 @njit(cache=True, error_model="numpy")
 def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo, inv_h, shape, kappa, nodes,
-             interior, free_block, pack_x, pack_y, pack_z, pack_c, drag_id, rho_g, mu_g, gravity, stress_params,
+             interior, clearance, pack_x, pack_y, pack_z, pack_c, drag_id, rho_g, mu_g, gravity, stress_params,
              mode, walls, cell_sums, face_sums):
     """Drag and body force (implicit), A_coll, the move and the walls, for every active parcel, each
     parcel that stays then added to the sums at its new position, as `_deposit` adds it; returns
@@ -879,6 +885,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
     pack_c (cells, 4): ε_s and v_s — packed so each node's values share a cache line.
     mode (cells): 1 where Garg's case 1a may act (`ParticlePhase.wall_supported_packs`), 0 where
     it may not, ``STRESS_FREE`` in cells cut by an outlet (no A_coll: the parcels leave).
+    clearance (cells): the `wall_clearance` levels (`meets_no_wall` skips the wall tests).
     walls: (triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t) of `wall_step`.
     """
     triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t = walls
@@ -895,17 +902,15 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
             continue
         start = (position[n, 0], position[n, 1], position[n, 2])
         s0, s1, s2, ci, cj, ck = grid_coordinates(start[0], start[1], start[2], lo, inv_h, dims)
-        if interior[ci, cj, ck]:
-            es, vs0, vs1, vs2 = gather_plain(pack_c, s0, s1, s2, -1, dims)
-            ux, dpx, gx, _ = gather_plain(pack_x, s0, s1, s2, 0, dims)
-            uy, dpy, gy, _ = gather_plain(pack_y, s0, s1, s2, 1, dims)
-            uz, dpz, gz, _ = gather_plain(pack_z, s0, s1, s2, 2, dims)
+        if interior[ci, cj, ck]:  # three branches as in `_deposit`
+            gathered = _gather_plain_all(pack_c, pack_x, pack_y, pack_z, s0, s1, s2, dims, False)
+        elif counts_all_nodes(s0, s1, s2, ci, cj, ck, dims, nodes):
+            gathered = _gather_plain_all(pack_c, pack_x, pack_y, pack_z, s0, s1, s2, dims, True)
         else:
             wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
-            es, vs0, vs1, vs2 = gather_rows(pack_c, idx, w, 0, m[0])
-            ux, dpx, gx, _ = gather_rows(pack_x, idx, w, 8, m[1])
-            uy, dpy, gy, _ = gather_rows(pack_y, idx, w, 16, m[2])
-            uz, dpz, gz, _ = gather_rows(pack_z, idx, w, 24, m[3])
+            gathered = (gather_rows(pack_c, idx, w, 0, m[0]), gather_rows(pack_x, idx, w, 8, m[1]),
+                        gather_rows(pack_y, idx, w, 16, m[2]), gather_rows(pack_z, idx, w, 24, m[3]))
+        (es, vs0, vs1, vs2), (ux, dpx, gx, _), (uy, dpy, gy, _), (uz, dpz, gz, _) = gathered
         slip = np.sqrt((ux - velocity[n, 0]) ** 2 + (uy - velocity[n, 1]) ** 2 + (uz - velocity[n, 2]) ** 2)
         beta = drag_per_volume(drag_id, 1.0 - es, slip, diameter[n], rho_g, mu_g)
         drag[n] = beta
@@ -918,9 +923,10 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
         v1 = _new_velocity(velocity[n, 1], uy, dpy, gy, vs1, gravity[1], dt, rho_p, rate, stress_params, scale, here)
         v2 = _new_velocity(velocity[n, 2], uz, dpz, gz, vs2, gravity[2], dt, rho_p, rate, stress_params, scale, here)
         velocity[n, 0], velocity[n, 1], velocity[n, 2] = v0, v1, v2
-        position[n, 0], position[n, 1], position[n, 2] = start[0] + dt * v0, start[1] + dt * v1, start[2] + dt * v2
-        if not meets_no_wall(free_block[ci, cj, ck], start, (position[n, 0], position[n, 1], position[n, 2]), h3, lo3,
-                             hi3):
+        end = (start[0] + dt * v0, start[1] + dt * v1, start[2] + dt * v2)
+        position[n, 0], position[n, 1], position[n, 2] = end
+        _, _, _, ei, ej, ek = grid_coordinates(end[0], end[1], end[2], lo, inv_h, dims)  # the cell it ends in
+        if not meets_no_wall(clearance[ci, cj, ck], ei == ci and ej == cj and ek == ck, start, end, h3, lo3, hi3):
             if wall_step(n, start, position, velocity, status, triangles, normals, outlet_facet, facet_ptr,
                          facet_index, kappa, lo3, hi3, h3, kinds, e_n, e_t):
                 n_left += 1
@@ -931,16 +937,29 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
                     position[n, d] = periodic_image(position[n, d], lo[d], hi[d])
         # the deposition of the new position (as `_deposit` does it)
         # (written out, not a shared helper with `_deposit`: with the branch inside a helper numba
-        # reloads the parcel arrays after every store to the sums — 30 % slower at 10⁶ parcels)
+        # reloads the parcel arrays after every store to the sums — 30 % slower at 10⁶ parcels; and
+        # the coordinates taken again here: carried from the wall test past the walls' branches they
+        # cost the interior parcels 6 %)
         s0, s1, s2, ci, cj, ck = grid_coordinates(position[n, 0], position[n, 1], position[n, 2], lo, inv_h, dims)
         vp = _parcel_volume(weight[n], diameter[n])
         v = (velocity[n, 0], velocity[n, 1], velocity[n, 2])
-        if interior[ci, cj, ck]:
-            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, dims, vp, beta * vp, v)
+        if interior[ci, cj, ck]:  # three branches as in `_deposit`
+            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, dims, vp, beta * vp, v, False)
+        elif counts_all_nodes(s0, s1, s2, ci, cj, ck, dims, nodes):
+            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, dims, vp, beta * vp, v, True)
         else:
             wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
             _scatter_listed(cell_sums, face_sums, idx, w, m, vp, beta * vp, v)
     return n_left
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _gather_plain_all(pack_c, pack_x, pack_y, pack_z, s0, s1, s2, shape, renormalize):
+    """`gather_plain` of the cell pack and the three face packs (see `_advance`) at the point s."""
+    return (gather_plain(pack_c, s0, s1, s2, -1, shape, renormalize),
+            gather_plain(pack_x, s0, s1, s2, 0, shape, renormalize),
+            gather_plain(pack_y, s0, s1, s2, 1, shape, renormalize),
+            gather_plain(pack_z, s0, s1, s2, 2, shape, renormalize))
 
 
 @njit(cache=True, inline="always", error_model="numpy")

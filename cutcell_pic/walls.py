@@ -7,9 +7,10 @@ e_n and the tangential part keeps a fraction e_t; the rest of the displacement i
 the same way, and the new segment is tested again (several bounces in one step: corners,
 wedges).  Facets tagged as outlets remove the parcel instead.  A parcel whose end point would
 still lie in a covered cell is put back where it started, its velocity reflected — so no
-parcel ever ends up outside the fluid.  A step of less than half a cell that starts in a cell
-with no facet and no solid within one cell (`facet_free_blocks`) and stays in the box cannot
-meet a wall: the kernels skip the tests for it (`meets_no_wall`), with the same result.
+parcel ever ends up outside the fluid.  A step that stays in the box and either stays in a cell
+that lists no facet, or moves less than half a cell from a cell with no facet and no solid
+within one cell (`wall_clearance`), cannot meet a wall: the kernels skip the tests for it
+(`meets_no_wall`), with the same result.
 """
 
 import numpy as np
@@ -62,36 +63,50 @@ def _segment_cells(p, q, lo, h, nx, ny, nz):
     return i0, i1, j0, j1, k0, k1
 
 
+OPEN_CELL, FREE_BLOCK = 1, 2  # `wall_clearance` levels
+
+
 @njit(cache=True, error_model="numpy")
-def facet_free_blocks(facet_ptr, kappa):
-    """Cells whose 3×3×3 block (clipped to the grid) holds fluid everywhere and lists no facet:
-    a step of less than half a cell from there that stays in the box meets no wall
-    (`meets_no_wall`)."""
+def wall_clearance(facet_ptr, kappa):
+    """Per cell (int8): ``FREE_BLOCK`` where its 3×3×3 block (clipped to the grid) holds fluid
+    everywhere and lists no facet, else ``OPEN_CELL`` where the cell itself holds fluid and lists
+    no facet, else 0 — what `meets_no_wall` reads."""
     nx, ny, nz = kappa.shape
-    free = np.zeros((nx, ny, nz), dtype=np.bool_)
+    level = np.zeros((nx, ny, nz), dtype=np.int8)
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
-                ok = True
+                cell = (i * ny + j) * nz + k
+                if kappa[i, j, k] <= 0.0 or facet_ptr[cell + 1] > facet_ptr[cell]:
+                    continue
+                level[i, j, k] = FREE_BLOCK
                 for a in range(max(i - 1, 0), min(i + 2, nx)):
                     for b in range(max(j - 1, 0), min(j + 2, ny)):
                         for c in range(max(k - 1, 0), min(k + 2, nz)):
                             cell = (a * ny + b) * nz + c
                             if kappa[a, b, c] <= 0.0 or facet_ptr[cell + 1] > facet_ptr[cell]:
-                                ok = False
-                free[i, j, k] = ok
-    return free
+                                level[i, j, k] = OPEN_CELL
+    return level
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def meets_no_wall(free_block, p, q, h, lo, hi):
-    """True when the step p → q (3-tuples) certainly crosses no facet and no box face: it starts in
-    a `facet_free_blocks` cell, moves less than half a cell along every axis and ends in the box
-    (so the cells `_reflect` would search lie in the block).  h, lo, hi: 3-tuples of the grid."""
+def meets_no_wall(clearance, same_cell, p, q, h, lo, hi):
+    """True when the step p → q (3-tuples) certainly crosses no facet and no box face: it ends in the
+    box, and either stays in its cell (``same_cell``), which lists no facet, or starts in a
+    ``FREE_BLOCK`` cell and moves less than half a cell along every axis — either way the cells
+    `_reflect` would search list no facet.  ``clearance``: the `wall_clearance` of the start cell;
+    h, lo, hi: 3-tuples of the grid."""
     for d in range(3):
-        if not (abs(q[d] - p[d]) < 0.5 * h[d] and lo[d] <= q[d] <= hi[d]):
+        if not lo[d] <= q[d] <= hi[d]:
             return False
-    return free_block
+    if same_cell and clearance >= OPEN_CELL:
+        return True
+    if clearance != FREE_BLOCK:
+        return False
+    for d in range(3):
+        if not abs(q[d] - p[d]) < 0.5 * h[d]:
+            return False
+    return True
 
 
 @njit(cache=True, inline="always", error_model="numpy")

@@ -22,10 +22,11 @@ from scipy.spatial.transform import Rotation
 
 import cutcell_pic as cp
 from cutcell_pic.drag import DRAG_LAWS, drag_law_id, drag_per_volume
-from cutcell_pic.interpolate import grid_coordinates, node_masks, plain_corner, trilinear_node, wall_stencil
+from cutcell_pic.interpolate import (counts_all_nodes, grid_coordinates, node_masks, plain_corner, plain_weight,
+                                     trilinear_node, trilinear_total, wall_stencil)
 from cutcell_pic.particles import ParcelError, Parcels, ParticlePhase, ParticleSettings, points_in_fluid, seed_parcels
 from cutcell_pic.stress import STRESS_MODELS, StressModel
-from cutcell_pic.walls import PARCEL_ACTIVE
+from cutcell_pic.walls import BOX_WALL, OPEN_CELL, PARCEL_ACTIVE, meets_no_wall, wall_clearance, wall_step
 
 GEOMETRIES = Path(__file__).resolve().parent.parent / "geometries"
 G = 9.81
@@ -499,11 +500,16 @@ class Weights:
         nodes = slice(8 * row, 8 * row + self.m[row])
         return self.idx[nodes].copy(), self.w[nodes].copy()
 
-    def plain(self, x, lattice):
+    def plain(self, x, lattice, renormalize=False):
         s0, s1, s2, _, _, _ = grid_coordinates(x[0], x[1], x[2], self.lo, self.inv_h, self.shape)
-        corner = plain_corner(s0, s1, s2, lattice, self.shape)
+        corner = plain_corner(s0, s1, s2, lattice, self.shape, renormalize)
+        inv_total = 1.0 / trilinear_total(*corner[3:6]) if renormalize else 1.0
         nodes = [trilinear_node(q, *corner) for q in range(8)]
-        return np.array([n for n, _ in nodes]), np.array([wq for _, wq in nodes])
+        return np.array([n for n, _ in nodes]), np.array([plain_weight(wq, inv_total, renormalize) for _, wq in nodes])
+
+    def counts_all(self, x):
+        s0, s1, s2, ci, cj, ck = grid_coordinates(x[0], x[1], x[2], self.lo, self.inv_h, self.shape)
+        return counts_all_nodes(s0, s1, s2, ci, cj, ck, (*self.shape,), self.nodes)
 
 
 @functools.lru_cache(maxsize=None)
@@ -561,6 +567,58 @@ def test_weights_next_to_a_curved_wall_are_a_partition_of_unity(threshold):
             assert np.all(w >= 0) and abs(w.sum() - 1.0) <= 1e-14
             holder = cells.volume_fraction if lattice < 0 else cells.area_fraction[lattice]
             assert np.all(holder.ravel()[idx] > 0)
+
+
+def test_renormalized_plain_weights_are_the_wall_stencil_where_all_nodes_count():
+    """Random fluid points within 1.5 cells of the sphere's wall where `counts_all_nodes` holds (the kernels
+    take the plain path there): `wall_stencil` lists the same eight nodes with the same weights, bit for bit,
+    as the plain trilinear weights renormalized by their sum; and the test holds for a good share of the
+    points (the cells facing away from the wall)."""
+    geom, cells = sphere_cells(16, 0.5)
+    weights = Weights(cells)
+    rng = np.random.default_rng(8)
+    x = rng.uniform(-0.05, 0.05, (4000, 3))
+    x = x[np.linalg.norm(x, axis=1) > 0.05 - 1.5 * cells.grid.spacing[0]]
+    x = x[points_in_fluid(cells, geom, x)]
+    plain = [point for point in x if weights.counts_all(point)]
+    assert 0.1 * len(x) < len(plain) < 0.9 * len(x)
+    for point in plain:
+        for lattice in (-1, 0, 1, 2):
+            idx, w = weights(point, lattice)
+            pidx, pw = weights.plain(point, lattice, renormalize=True)
+            keep = pw > 0  # the stencil skips nodes of weight zero
+            np.testing.assert_array_equal(idx, pidx[keep])
+            np.testing.assert_array_equal(w, pw[keep])
+
+
+def test_a_step_inside_an_open_cell_next_to_a_wall_is_left_alone():
+    """Steps that start and end in one cell listing no facet (`wall_clearance` ≥ OPEN_CELL) but next to the
+    hopper's wall, which `meets_no_wall` lets skip the wall tests: `wall_step` would leave their end point
+    and velocity exactly as they are."""
+    geom = cp.load_geometry(GEOMETRIES / "hopper.stl")
+    cells = cp.cut_cells(padded_grid(geom, (16, 16, 24)), geom)
+    grid = cells.grid
+    lo, hi, h = (tuple(float(v) for v in a) for a in (grid.lo, grid.hi, grid.spacing))
+    clearance = wall_clearance(cells.facet_ptr, cells.volume_fraction)
+    near = np.argwhere(clearance == OPEN_CELL)  # open cells whose block meets a wall
+    assert len(near) > 50
+    rng = np.random.default_rng(3)
+    pick = near[rng.integers(0, len(near), 2000)]
+    start = np.asarray(grid.lo) + (pick + rng.uniform(0.01, 0.99, (2000, 3))) * np.asarray(grid.spacing)
+    end = np.asarray(grid.lo) + (pick + rng.uniform(0.01, 0.99, (2000, 3))) * np.asarray(grid.spacing)
+    kinds = ((BOX_WALL, BOX_WALL),) * 3
+    velocity = rng.normal(size=(2000, 3))
+    reflected = velocity.copy()
+    position, status = end.copy(), np.zeros(2000, dtype=np.int64)
+    for n in range(2000):
+        p, q = tuple(start[n]), tuple(end[n])
+        assert meets_no_wall(clearance[tuple(pick[n])], True, p, q, h, lo, hi)
+        wall_step(n, p, position, reflected, status, geom.triangles, geom.normals,
+                  np.zeros(geom.n_facets, dtype=np.bool_), cells.facet_ptr, cells.facet_index, cells.volume_fraction,
+                  lo, hi, h, kinds, 0.9, 1.0)
+    np.testing.assert_array_equal(position, end)
+    np.testing.assert_array_equal(reflected, velocity)
+    assert not status.any()
 
 
 def plate_cells(z0, thickness=0.002):
