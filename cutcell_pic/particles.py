@@ -576,7 +576,8 @@ def _pack_faces(out, u_d, p, stress_field, aperture, d, h, periodic):
     is the one of the next interior face (a parcel at a wall still feels the hydrostatic
     gradient), the stress gradient is zero (no packing gradient through walls); on a periodic
     axis both are the wrapped differences (f_0 − f_{n−1})/h.  Closed faces carry none
-    (interpolation skips them).
+    (interpolation skips them).  The stress field's quotient is taken also where it is flat (0/h = 0
+    as before): skipping the division there mispredicted on noisy packs, 1.5× the time at 10⁴ parcels.
     """
     sx, sy, sz = aperture.shape
     n_d = p.shape[d]
@@ -595,25 +596,18 @@ def _pack_faces(out, u_d, p, stress_field, aperture, d, h, periodic):
                     if periodic and (q == 0 or q == n_d):
                         right, left = c - q * stride, c + (n_d - 1 - q) * stride
                         grad_p = (p_flat[right] - p_flat[left]) / h
-                        grad_f = _difference_quotient(field_flat[right], field_flat[left], h)
+                        grad_f = (field_flat[right] - field_flat[left]) / h
                     elif n_d > 1:
                         # the cells on either side; a box face borrows the gradient of its neighbour face
                         right = c + (min(max(q, 1), n_d - 1) - q) * stride
                         grad_p = (p_flat[right] - p_flat[right - stride]) / h
                         if 0 < q < n_d:
-                            grad_f = _difference_quotient(field_flat[right], field_flat[right - stride], h)
+                            grad_f = (field_flat[right] - field_flat[right - stride]) / h
                 out[m, 0] = u_d[i, j, k]
                 out[m, 1] = grad_p
                 out[m, 2] = grad_f
                 out[m, 3] = 0.0
                 m += 1
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _difference_quotient(right, left, h):
-    """(right − left) / h, without the division where the field is flat (the stress field mostly is)."""
-    diff = right - left
-    return diff / h if diff != 0.0 else 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -634,8 +628,9 @@ def _drag_pool(group_of, face_volume, d, periodic):
     ``group_of``: each cell's merged group (`_merged_groups`; −1 for a cell alone).  Each d-face is
     split between its two cells, half each (a box-end face wholly to its cell; on a periodic axis
     the two end faces are one face and stay half each).  Returns (flat face index, share s, group
-    id, s V_f / Q_g) per half face, with Q_g the group's Σ s V_f, and ``keep`` per face, the share
-    of the face not pooled (no half faces and keep = 1 when no cell is merged).
+    id, s V_f / Q_g) per half face, with Q_g the group's Σ s V_f, ``keep`` per face, the share
+    of the face not pooled (no half faces and keep = 1 when no cell is merged), and the pooled faces
+    once each with, per half face, its face's place among them.
     """
     shape = face_volume.shape[:d] + (face_volume.shape[d] - 1,) + face_volume.shape[d + 1:]
     pooled = np.flatnonzero(group_of >= 0)
@@ -653,11 +648,13 @@ def _drag_pool(group_of, face_volume, d, periodic):
     q = np.bincount(group_id, weights=sv)
     keep = 1.0 - np.bincount(faces, weights=shares, minlength=face_volume.size)
     fraction = np.where(q[group_id] > 0, sv / np.where(q[group_id] > 0, q[group_id], 1.0), 0.0)
-    return faces.astype(np.int64), shares.astype(float), group_id.astype(np.int64), fraction, keep
+    pooled, slot = np.unique(faces, return_inverse=True)
+    return (faces.astype(np.int64), shares.astype(float), group_id.astype(np.int64), fraction, keep,
+            pooled.astype(np.int64), slot.astype(np.int64).reshape(-1))
 
 
 @njit(cache=True, error_model="numpy")
-def _face_fields(face_sums, inv_face_volume, faces, shares, group_id, fraction, keep):
+def _face_fields(face_sums, inv_face_volume, faces, shares, group_id, fraction, keep, pooled, slot):
     """β = A'_0 / V_f and β v_s = A'_1 / V_f per face, from one axis's (faces, 2) sums
     A = (Σ w β̃ V_p, Σ w β̃ V_p v_d) with each merged group's half faces pooled (`_drag_pool`).
 
@@ -669,32 +666,21 @@ def _face_fields(face_sums, inv_face_volume, faces, shares, group_id, fraction, 
     for q in range(faces.size):
         for c in range(2):
             total[group_id[q], c] += shares[q] * face_sums[faces[q], c]
-    beta = np.zeros(n)  # the amounts handed to the pooled faces first
-    beta_vs = np.zeros(n)
-    for q in range(faces.size):
-        beta[faces[q]] += fraction[q] * total[group_id[q], 0]
-        beta_vs[faces[q]] += fraction[q] * total[group_id[q], 1]
-    for f in range(n):
-        beta[f] = (face_sums[f, 0] * keep[f] + beta[f]) * inv_face_volume[f]
-        beta_vs[f] = (face_sums[f, 1] * keep[f] + beta_vs[f]) * inv_face_volume[f]
-    return beta, beta_vs
-    total = np.zeros((group_id.max() + 1, 2))
+    handed = np.zeros((pooled.size, 2))  # per pooled face, what its half faces get back
     for q in range(faces.size):
         for c in range(2):
-            total[group_id[q], c] += shares[q] * face_sums[faces[q], c]
-    # the amounts handed to the pooled faces (those with keep < 1), summed in beta and beta_vs first
-    for q in range(faces.size):
-        beta[faces[q]] = 0.0
-        beta_vs[faces[q]] = 0.0
-    for q in range(faces.size):
-        beta[faces[q]] += fraction[q] * total[group_id[q], 0]
-        beta_vs[faces[q]] += fraction[q] * total[group_id[q], 1]
+            handed[slot[q], c] += fraction[q] * total[group_id[q], c]
+    # the faces as if nothing were handed (+ 0.0: the pooled faces' sum, bit for bit), then the pooled
+    # ones again (no zeroed arrays over all faces)
+    beta = np.empty(n)
+    beta_vs = np.empty(n)
     for f in range(n):
-        pooled = keep[f] < 1.0
-        handed0 = beta[f] if pooled else 0.0
-        handed1 = beta_vs[f] if pooled else 0.0
-        beta[f] = (face_sums[f, 0] * keep[f] + handed0) * inv_face_volume[f]
-        beta_vs[f] = (face_sums[f, 1] * keep[f] + handed1) * inv_face_volume[f]
+        beta[f] = (face_sums[f, 0] * keep[f] + 0.0) * inv_face_volume[f]
+        beta_vs[f] = (face_sums[f, 1] * keep[f] + 0.0) * inv_face_volume[f]
+    for u in range(pooled.size):
+        f = pooled[u]
+        beta[f] = (face_sums[f, 0] * keep[f] + handed[u, 0]) * inv_face_volume[f]
+        beta_vs[f] = (face_sums[f, 1] * keep[f] + handed[u, 1]) * inv_face_volume[f]
     return beta, beta_vs
 
 
