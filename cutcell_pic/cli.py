@@ -3,7 +3,7 @@
     cutcell-pic show GEOMETRY --shape NX NY NZ --out FILE.png [--scale S] [--fluid inside|outside]
                      [--mesh-size H] [--lo X Y Z --hi X Y Z] [--pad FRAC] [--slice-axis x|y|z]
 
-    cutcell-pic run examples/NAME.py [--t-end T] [--out DIR] [--restart CHECKPOINT] [--set NAME=VALUE ...]
+    cutcell-pic run examples/NAME.py [--t-end T] [--out DIR] [--restart CHECKPOINT] [--set NAME=VALUE ...] [--seed N]
 
 ``run`` loads a scene script (it defines ``scene``, or ``build(**options)`` taking the ``--set``
 values) and runs it (see `cutcell_pic.simulation`); ``python examples/NAME.py`` does the same.
@@ -16,6 +16,7 @@ Each subcommand is a ``_cmd_<name>(args)`` function registered in `build_parser`
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 import numpy as np
@@ -67,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--restart", default=None, metavar="CHECKPOINT", help="continue from a checkpoint.npz")
     run.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                      help="option passed to the script's build() (numbers are converted), e.g. --set refine=2")
+    run.add_argument("--seed", type=int, default=None, metavar="N",
+                     help="random seed of the parcels' seeding and injection (the scene's seed; default its own)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
     return parser
@@ -111,6 +114,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .simulation import Simulation
 
     scene = load_scene(args.script, _parse_options(args.set))
+    if args.seed is not None:  # an ensemble of runs: the same scene with other random numbers
+        scene = dataclasses.replace(scene, seed=args.seed)
     sim = Simulation(scene, args.out, progress=False if args.no_progress else None)
     summary = sim.run(t_end=args.t_end, restart=args.restart)
     print(f"{scene.name}: reached t = {summary['time']:.4g} s in {summary['steps']} steps, wall {summary['wall_time']:.1f} s")

@@ -179,7 +179,7 @@ class Simulation:
                 "diameter": s.solids.diameter, "density": s.solids.density, "solids_fraction": s.solids.solids_fraction,
                 "drag_law": s.particles.drag_law, "stress_model": s.particles.stress.name,
                 "eps_cp": s.particles.stress.eps_cp, "e1": s.particles.stress.e1, "e2": s.particles.stress.e2},
-            "time": self.state.time, "steps": self.state.n_steps, "wall_time": wall,
+            "seed": s.seed, "time": self.state.time, "steps": self.state.n_steps, "wall_time": wall,
             "parcels": len(self.parcels) if self.parcels is not None else 0,
             "bed_weight_per_area": weight, "time_averaged_pressure_drop": dp_avg,
             "pressure_drop_over_bed_weight": (dp_avg / weight) if (weight and dp_avg is not None) else None,
