@@ -96,6 +96,15 @@ class CutCells:
         np.add.at(out, self.merge_target.ravel()[fluid], self.fluid_volume.ravel()[fluid])
         return out.reshape(self.grid.shape)
 
+    def face_volume(self, d: int) -> np.ndarray:
+        """Control volume of each d-face's momentum equation [m^3], 0.5 (κ_L + κ_R) V (a box-end
+        face has the half of its one cell)."""
+        kappa = self.volume_fraction
+        n = self.grid.shape[d]
+        pad = np.concatenate([np.zeros_like(np.take(kappa, [0], axis=d)), kappa, np.zeros_like(np.take(kappa, [0], axis=d))],
+                             axis=d)
+        return 0.5 * (np.take(pad, np.arange(n + 1), axis=d) + np.take(pad, np.arange(1, n + 2), axis=d)) * self.grid.cell_volume
+
     def facets_of(self, i: int, j: int, k: int) -> np.ndarray:
         """Indices of the facets with a piece in cell (i, j, k)."""
         c = (i * self.grid.shape[1] + j) * self.grid.shape[2] + k

@@ -765,7 +765,7 @@ def _small_cell_face_ties(cells, active, d):
     without drag (no parcel reaches it) its face velocities answer the pressure gradient alone and
     race ahead of the merged cell they belong to (18-40 m/s beside 3 m/s in the 30°-rotated bed).
     Returns flat indices (child faces, their distinct parents, each child's position among the
-    parents) and the face control volumes 0.5 (κ_L + κ_R) of children and of parents.
+    parents) and the face control volumes (`CutCells.face_volume`) of children and of parents.
     """
     shape = cells.grid.shape
     kappa = cells.volume_fraction
@@ -792,8 +792,7 @@ def _small_cell_face_ties(cells, active, d):
     child, parent = child[keep], parent[keep]
     if not child.size:
         return None
-    pad = np.concatenate([np.zeros_like(np.take(kappa, [0], axis=d)), kappa, np.zeros_like(np.take(kappa, [0], axis=d))], axis=d)
-    volume = (0.5 * (np.take(pad, np.arange(shape[d] + 1), axis=d) + np.take(pad, np.arange(1, shape[d] + 2), axis=d))).ravel()
+    volume = cells.face_volume(d).ravel()
     parents, slot = np.unique(parent, return_inverse=True)
     return child, parents, slot, volume[child], volume[parents]
 

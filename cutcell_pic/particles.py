@@ -321,13 +321,7 @@ class ParticlePhase:
                 raise ParcelError(f"inlet statistical weight {inlet.weight} below one")
             if (inlet.face is None) == (inlet.facets is None):
                 raise ParcelError("a ParcelInlet needs exactly one of face and facets")
-        # control volume of each face's momentum equation, 0.5 (κ_L + κ_R) V
-        self.face_volume = []
-        for d in range(3):
-            pad = np.concatenate([np.take(self.kappa, [0], axis=d) * 0, self.kappa, np.take(self.kappa, [0], axis=d) * 0], axis=d)
-            n = grid.shape[d]
-            self.face_volume.append(0.5 * (np.take(pad, np.arange(n + 1), axis=d) + np.take(pad, np.arange(1, n + 2), axis=d))
-                                    * grid.cell_volume)
+        self.face_volume = [cells.face_volume(d) for d in range(3)]
         self.inv_face_volume = [np.where(v > 0, 1.0 / np.where(v > 0, v, 1.0), 0.0) for v in self.face_volume]
         # small-cell groups: each cell's merge target and its group's fluid volume
         self.target = cells.merge_target.ravel().astype(np.int64)

@@ -98,16 +98,20 @@ def test_too_few_parcels_for_the_grid_is_named_before_the_first_step(tmp_path):
 
 def test_cli_seed_gives_other_random_numbers_and_repeats_itself(tmp_path):
     """``cutcell-pic run SCRIPT --seed N`` replaces the scene's seed: the same seed repeats a run
-    bit for bit, another seeds other parcel positions; summary.json records it."""
+    bit for bit (parcels and gas after 0.01 s of steps, the checkpoint written at the end), another
+    seeds other parcel positions; summary.json records it."""
     script = tmp_path / "bed.py"
     script.write_text("import sys\nsys.path.insert(0, %r)\nfrom test_simulation import small_bed\n"
-                      "scene = small_bed(t_end=0.005)\n" % os.path.dirname(os.path.abspath(__file__)))
+                      "scene = small_bed(t_end=0.01)\n" % os.path.dirname(os.path.abspath(__file__)))
     runs = {}
     for name, seed in (("a", 3), ("b", 3), ("c", 4)):
         out = tmp_path / name
         assert main(["run", str(script), "--out", str(out), "--seed", str(seed), "--no-progress"]) == 0
         assert json.loads((out / "summary.json").read_text())["seed"] == seed
         with np.load(out / "checkpoint.npz") as data:
-            runs[name] = data["parcel_position"].copy()
-    np.testing.assert_array_equal(runs["a"], runs["b"])
-    assert runs["a"].shape == runs["c"].shape and not np.allclose(runs["a"], runs["c"])
+            assert float(data["time"]) == pytest.approx(0.01) and int(data["n_steps"]) > 10
+            runs[name] = {key: data[key].copy() for key in ("parcel_position", "parcel_velocity", "p", "u1")}
+    for key in runs["a"]:
+        np.testing.assert_array_equal(runs["a"][key], runs["b"][key])
+    assert runs["a"]["parcel_position"].shape == runs["c"]["parcel_position"].shape
+    assert not np.allclose(runs["a"]["parcel_position"], runs["c"]["parcel_position"])
