@@ -27,7 +27,7 @@ from .drag import drag_law_id, drag_per_volume
 from .errors import CutCellPicError
 from .interpolate import (counts_all_nodes, gather_plain, gather_rows, grid_coordinates, interior_cells, node_masks,
                           plain_corner, plain_weight, trilinear_node, trilinear_total, wall_stencil)
-from .stress import GARG, StressModel, corrected_component, stress_scale
+from .stress import StressModel, corrected_component, stress_scale
 from .walls import (BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, count_crossings, meets_no_wall, periodic_image,
                     wall_clearance, wall_step)
 
@@ -440,9 +440,9 @@ class ParticlePhase:
         Each parcel that stays is scattered at its new position as it goes: ``deposit(parcels,
         appended=k)`` then gives the new fields without another pass over the parcels."""
         stress = self.settings.stress
-        field = stress.cell_field(eps_s)
-        limited = stress.model_id == GARG and stress.case_1a and stress.wall_supported
-        rebound = self.wall_supported_packs(field > 0, gravity) if limited else self.everywhere
+        tau, chi = stress.cell_fields(eps_s)
+        limited = stress.packing_rules and stress.case_1a and stress.wall_supported
+        rebound = self.wall_supported_packs(chi > 0, gravity) if limited else self.everywhere
         # an outlet is an opening, not a floor: the parcels in a cell it cuts fall out freely (no
         # A_coll), while its packing still holds back the cells above, so it cannot overfill
         # (taken as cells like any other, a packed outlet cell stood on its outlet facets and
@@ -452,7 +452,7 @@ class ParticlePhase:
             mode = np.where(self.outlet_cell, np.int8(STRESS_FREE), mode)
         packs, pack_c = self._packs
         for d in range(3):
-            _pack_faces(packs[d], u_gas[d], p_gas, field, self.aperture[d], d, float(self.h[d]),
+            _pack_faces(packs[d], u_gas[d], p_gas, tau, chi, self.aperture[d], d, float(self.h[d]),
                         self.box_kind[d, 0] == BOX_PERIODIC)
         _pack_cells(pack_c, eps_s, v_s)
         walls = (self.geom.triangles, self.geom.normals, self.outlet_facet, self.cells.facet_ptr,
@@ -562,45 +562,49 @@ def _merged_groups(target):
 
 
 @njit(cache=True, error_model="numpy")
-def _pack_faces(out, u_d, p, stress_field, aperture, d, h, periodic):
-    """Fill ``out`` (faces, 4) with u_d, ∂p/∂x_d, ∂(stress field)/∂x_d on the d-faces and 0 (a node's
-    row fills 32 bytes).
+def _pack_faces(out, u_d, p, tau, chi, aperture, d, h, periodic):
+    """Fill ``out`` (faces, 4) with u_d, ∂p/∂x_d, ∂τ/∂x_d and ∂χ/∂x_d on the d-faces (the stress
+    fields of `StressModel.cell_fields`; a node's row fills 32 bytes).
 
     Gradients are (f_R − f_L)/h on open interior faces.  On the box faces the pressure gradient
     is the one of the next interior face (a parcel at a wall still feels the hydrostatic
-    gradient), the stress gradient is zero (no packing gradient through walls); on a periodic
-    axis both are the wrapped differences (f_0 − f_{n−1})/h.  Closed faces carry none
-    (interpolation skips them).  The stress field's quotient is taken also where it is flat (0/h = 0
+    gradient), the stress gradients are zero (no packing gradient through walls); on a periodic
+    axis all are the wrapped differences (f_0 − f_{n−1})/h.  Closed faces carry none
+    (interpolation skips them).  The stress fields' quotients are taken also where they are flat (0/h = 0
     as before): skipping the division there mispredicted on noisy packs, 1.5× the time at 10⁴ parcels.
     """
     sx, sy, sz = aperture.shape
     n_d = p.shape[d]
     stride = p.shape[1] * p.shape[2] if d == 0 else (p.shape[2] if d == 1 else 1)  # of the cells along d
     p_flat = np.ascontiguousarray(p).reshape(-1)
-    field_flat = np.ascontiguousarray(stress_field).reshape(-1)
+    tau_flat = np.ascontiguousarray(tau).reshape(-1)
+    chi_flat = np.ascontiguousarray(chi).reshape(-1)
     m = 0
     for i in range(sx):
         for j in range(sy):
             for k in range(sz):
                 grad_p = 0.0
-                grad_f = 0.0
+                grad_tau = 0.0
+                grad_chi = 0.0
                 if aperture[i, j, k] > 0.0:
                     q = i if d == 0 else (j if d == 1 else k)
                     c = (i * p.shape[1] + j) * p.shape[2] + k  # the cell above the face (index arithmetic only)
                     if periodic and (q == 0 or q == n_d):
                         right, left = c - q * stride, c + (n_d - 1 - q) * stride
                         grad_p = (p_flat[right] - p_flat[left]) / h
-                        grad_f = (field_flat[right] - field_flat[left]) / h
+                        grad_tau = (tau_flat[right] - tau_flat[left]) / h
+                        grad_chi = (chi_flat[right] - chi_flat[left]) / h
                     elif n_d > 1:
                         # the cells on either side; a box face borrows the gradient of its neighbour face
                         right = c + (min(max(q, 1), n_d - 1) - q) * stride
                         grad_p = (p_flat[right] - p_flat[right - stride]) / h
                         if 0 < q < n_d:
-                            grad_f = (field_flat[right] - field_flat[right - stride]) / h
+                            grad_tau = (tau_flat[right] - tau_flat[right - stride]) / h
+                            grad_chi = (chi_flat[right] - chi_flat[right - stride]) / h
                 out[m, 0] = u_d[i, j, k]
                 out[m, 1] = grad_p
-                out[m, 2] = grad_f
-                out[m, 3] = 0.0
+                out[m, 2] = grad_tau
+                out[m, 3] = grad_chi
                 m += 1
 
 
@@ -861,7 +865,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
     parcel that stays then added to the sums at its new position, as `_deposit` adds it; returns
     the number of parcels that left.
 
-    pack_d (faces of axis d, 4): u_d, ∂p/∂x_d, the stress gradient's d-component and 0;
+    pack_d (faces of axis d, 4): u_d, ∂p/∂x_d, ∂τ/∂x_d and ∂χ/∂x_d (`_pack_faces`);
     pack_c (cells, 4): ε_s and v_s — packed so each node's values share a cache line.
     mode (cells): 1 where Garg's case 1a may act (`ParticlePhase.wall_supported_packs`), 0 where
     it may not, ``STRESS_FREE`` in cells cut by an outlet (no A_coll: the parcels leave).
@@ -890,7 +894,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
             wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
             gathered = (gather_rows(pack_c, idx, w, 0, m[0]), gather_rows(pack_x, idx, w, 8, m[1]),
                         gather_rows(pack_y, idx, w, 16, m[2]), gather_rows(pack_z, idx, w, 24, m[3]))
-        (es, vs0, vs1, vs2), (ux, dpx, gx, _), (uy, dpy, gy, _), (uz, dpz, gz, _) = gathered
+        (es, vs0, vs1, vs2), (ux, dpx, tx, cx), (uy, dpy, ty, cy), (uz, dpz, tz, cz) = gathered
         slip = np.sqrt((ux - velocity[n, 0]) ** 2 + (uy - velocity[n, 1]) ** 2 + (uz - velocity[n, 2]) ** 2)
         beta = drag_per_volume(drag_id, 1.0 - es, slip, diameter[n], rho_g, mu_g)
         drag[n] = beta
@@ -899,9 +903,12 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
         tau_p = rho_p / beta if beta > 0 else 1e300
         scale = stress_scale(stress_params, es, rho_p, dt, tau_p)
         here = mode[ci, cj, ck]
-        v0 = _new_velocity(velocity[n, 0], ux, dpx, gx, vs0, gravity[0], dt, rho_p, rate, stress_params, scale, here)
-        v1 = _new_velocity(velocity[n, 1], uy, dpy, gy, vs1, gravity[1], dt, rho_p, rate, stress_params, scale, here)
-        v2 = _new_velocity(velocity[n, 2], uz, dpz, gz, vs2, gravity[2], dt, rho_p, rate, stress_params, scale, here)
+        v0 = _new_velocity(velocity[n, 0], ux, dpx, (tx, cx), vs0, gravity[0], dt, rho_p, rate, stress_params, scale,
+                           here)
+        v1 = _new_velocity(velocity[n, 1], uy, dpy, (ty, cy), vs1, gravity[1], dt, rho_p, rate, stress_params, scale,
+                           here)
+        v2 = _new_velocity(velocity[n, 2], uz, dpz, (tz, cz), vs2, gravity[2], dt, rho_p, rate, stress_params, scale,
+                           here)
         velocity[n, 0], velocity[n, 1], velocity[n, 2] = v0, v1, v2
         end = (start[0] + dt * v0, start[1] + dt * v1, start[2] + dt * v2)
         position[n, 0], position[n, 1], position[n, 2] = end
@@ -943,11 +950,11 @@ def _gather_plain_all(pack_c, pack_x, pack_y, pack_z, s0, s1, s2, shape, renorma
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _new_velocity(v, u, dp, grad, vs, g, dt, rho_p, rate, stress_params, scale, mode):
+def _new_velocity(v, u, dp, grads, vs, g, dt, rho_p, rate, stress_params, scale, mode):
     """One component of V^{n+1}: Ṽ = (V^n + Δt (g − ∂p/∂x / ρ_p) + (Δt/τ_p) u_g) / (1 + Δt/τ_p) (drag
-    implicit, ``rate`` = Δt/τ_p), then A_coll (`corrected_component`) unless ``mode`` is
-    ``STRESS_FREE`` (see `_advance`)."""
+    implicit, ``rate`` = Δt/τ_p), then A_coll (`corrected_component`, grads = (∂τ, ∂χ) along the
+    component) unless ``mode`` is ``STRESS_FREE`` (see `_advance`)."""
     v_tilde = (v + dt * (g - dp / rho_p) + rate * u) / (1.0 + rate)
     if mode == STRESS_FREE:
         return v_tilde
-    return corrected_component(stress_params, v_tilde, vs, grad, g, scale, mode == 1)
+    return corrected_component(stress_params, v_tilde, vs, grads[0], grads[1], g, scale, mode == 1)

@@ -1,6 +1,6 @@
 """Frictional solid-stress models A_coll: the velocity correction Ṽ_p → V_p^{n+1} near close packing.
 
-Each model works from a cell field (τ or χ), its gradient on the open faces (zero through walls
+Each model works from cell fields (τ, χ or both), their gradients on the open faces (zero through walls
 and closed faces) interpolated to the parcel, and the local mean solids velocity v_s.  Choose
 one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
 
@@ -32,6 +32,17 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
 ``"mfix-exa"`` — the later MFIX / MFiX-Exa limiter: Snider's stress and per-direction limiter with
     the drag implicit in the correction, δV = −Δt ∇τ / (ρ_p ε_s (1 + Δt/τ_p)), clipped against
     (1+e)(v_s − Ṽ_p).
+
+``"exa-garg"`` — this package's combination: the mfix-exa push (τ with its singularity at ε_cp),
+    then Garg's rules (with case 1a) on its result, with χ = ε_s where ε_s ≥ ε_hold (default 0.64,
+    random close packing of equal spheres; Scott & Kilgour 1969), else 0.  The push is what makes
+    a pack near ε_cp flow toward lower packing — the annulus of a jet closes in behind each bubble
+    (with Garg's model alone the jet became a standing spout that drew the annulus' gas, and the
+    Kuipers bed carried 0.85 of its weight); it cannot stop a pack that moves as a whole (the clip
+    allows no more than (1+e)(v_s − Ṽ), and mfix-exa alone overfilled cells to ε_s > 1 within
+    1.5 s), which Garg's rules do above ε_hold.  Measured (README): the Kuipers jet carries 0.965
+    of its weight over ten seeds (0.95–0.96 for ε_hold 0.64–0.70), 0.92 with 4× the parcels; the
+    uniformly fluidized bed 1.085 (Garg alone: 0.97), so that scene keeps Garg's model.
 """
 
 from __future__ import annotations
@@ -41,8 +52,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-NO_STRESS, SNIDER, GARG, MFIX_EXA = 0, 1, 2, 3
-STRESS_MODELS = {"none": NO_STRESS, "snider": SNIDER, "garg": GARG, "mfix-exa": MFIX_EXA}
+NO_STRESS, SNIDER, GARG, MFIX_EXA, EXA_GARG = 0, 1, 2, 3, 4
+STRESS_MODELS = {"none": NO_STRESS, "snider": SNIDER, "garg": GARG, "mfix-exa": MFIX_EXA, "exa-garg": EXA_GARG}
+PUSHING = (SNIDER, MFIX_EXA, EXA_GARG)  # the models with a stress τ that pushes parcels down its gradient
+PACKING = (GARG, EXA_GARG)  # the models with Garg's colouring function χ and rules
 
 
 @dataclass(frozen=True)
@@ -58,6 +71,7 @@ class StressModel:
     case_1a : Garg's "always rebound" fix (switch off to reproduce the failure the seed reports)
     wall_supported : case 1a only in (and next to) packs held by a wall; False: everywhere, as
         Garg and MFIX apply it
+    eps_hold : exa-garg: the solids fraction from which Garg's rules act (≥ eps_cp)
     """
 
     name: str = "garg"
@@ -70,25 +84,34 @@ class StressModel:
     e2: float = 0.5
     case_1a: bool = True
     wall_supported: bool = True
+    eps_hold: float = 0.64
 
     def __post_init__(self):
         if self.name not in STRESS_MODELS:
             raise ValueError(f"unknown solid-stress model {self.name!r}; choose one of {sorted(STRESS_MODELS)}")
         if not 0 < self.eps_cp < 1:
             raise ValueError(f"close packing eps_cp must lie in (0, 1), not {self.eps_cp}")
+        if self.model_id == EXA_GARG and not self.eps_cp <= self.eps_hold < 1:
+            raise ValueError(f"exa-garg's eps_hold must lie in [eps_cp, 1) = [{self.eps_cp}, 1), not {self.eps_hold}")
 
     @property
     def model_id(self) -> int:
         return STRESS_MODELS[self.name]
 
-    def cell_field(self, eps_s: np.ndarray) -> np.ndarray:
-        """τ (Snider, mfix-exa) or χ (Garg) per cell from the solids fraction."""
-        if self.model_id == GARG:
-            return np.where(eps_s >= self.eps_cp, eps_s, 0.0)
-        if self.model_id == NO_STRESS:
-            return np.zeros_like(eps_s)
+    @property
+    def packing_rules(self) -> bool:
+        """Whether Garg's rules (and case 1a) act."""
+        return self.model_id in PACKING
+
+    def cell_fields(self, eps_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(τ, χ) per cell from the solids fraction; zero for a model that does not use one."""
+        zero = np.zeros_like(eps_s)
+        hold = self.eps_hold if self.model_id == EXA_GARG else self.eps_cp
+        chi = np.where(eps_s >= hold, eps_s, 0.0) if self.packing_rules else zero
+        if self.model_id not in PUSHING:
+            return zero, chi
         denom = np.maximum(self.eps_cp - eps_s, self.nonsingular * (1.0 - eps_s))
-        return self.pressure * eps_s ** self.exponent / denom
+        return self.pressure * eps_s ** self.exponent / denom, chi
 
     def parameters(self) -> np.ndarray:
         """Packed parameters for the kernels: [model, γ/e, e1, e2, case_1a]."""
@@ -97,35 +120,39 @@ class StressModel:
 
 @njit(cache=True, inline="always", error_model="numpy")
 def stress_scale(params, eps_s, rho_p, dt, tau_p):
-    """The factor of −∇τ in δV: Δt / (ρ_p ε_s) (Snider), Δt / (ρ_p ε_s (1 + Δt/τ_p)) (mfix-exa);
-    0 for the models that do not use it."""
+    """The factor of −∇τ in δV: Δt / (ρ_p ε_s) (Snider), Δt / (ρ_p ε_s (1 + Δt/τ_p)) (mfix-exa,
+    exa-garg); 0 for the models that do not use it."""
     model = int(params[0])
-    if model != SNIDER and model != MFIX_EXA:
+    if model != SNIDER and model != MFIX_EXA and model != EXA_GARG:
         return 0.0
     scale = dt / (rho_p * max(eps_s, 1e-6))
-    if model == MFIX_EXA:
+    if model != SNIDER:
         scale /= 1.0 + dt / tau_p
     return scale
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def corrected_component(params, u, big_u, grad, gravity, scale, rebound_here):
+def corrected_component(params, u, big_u, grad_tau, grad_chi, gravity, scale, rebound_here):
     """One Cartesian component of Ṽ_p → V^{n+1} by the chosen model (the models act per direction).
 
-    u = Ṽ_d, big_u = v_s,d, grad = ∂(τ or χ)/∂x_d and gravity = g_d at the parcel; ``scale`` from
-    `stress_scale`; ``rebound_here``: Garg's case 1a may act in the parcel's cell.
+    u = Ṽ_d, big_u = v_s,d, grad_tau = ∂τ/∂x_d, grad_chi = ∂χ/∂x_d and gravity = g_d at the parcel;
+    ``scale`` from `stress_scale`; ``rebound_here``: Garg's case 1a may act in the parcel's cell.
+    exa-garg: the mfix-exa push, then Garg's rules on its result.
     """
     model = int(params[0])
     if model == NO_STRESS:
         return u
-    if model == SNIDER or model == MFIX_EXA:
-        dv = -scale * grad
+    if model != GARG:
+        dv = -scale * grad_tau
         clip = (1.0 + params[1]) * (big_u - u)
-        if grad <= 0.0:
-            return u + max(min(dv, clip), 0.0)
-        return u + min(max(dv, clip), 0.0)
+        if grad_tau <= 0.0:
+            u += max(min(dv, clip), 0.0)
+        else:
+            u += min(max(dv, clip), 0.0)
+        if model != EXA_GARG:
+            return u
     e1, e2 = params[2], params[3]
-    big_d = -grad
+    big_d = -grad_chi
     if big_d == 0.0:
         return u
     rel = u - big_u

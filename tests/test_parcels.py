@@ -25,7 +25,7 @@ from cutcell_pic.drag import DRAG_LAWS, drag_law_id, drag_per_volume
 from cutcell_pic.interpolate import (counts_all_nodes, grid_coordinates, node_masks, plain_corner, plain_weight,
                                      trilinear_node, trilinear_total, wall_stencil)
 from cutcell_pic.particles import ParcelError, Parcels, ParticlePhase, ParticleSettings, points_in_fluid, seed_parcels
-from cutcell_pic.stress import STRESS_MODELS, StressModel
+from cutcell_pic.stress import STRESS_MODELS, StressModel, corrected_component
 from cutcell_pic.walls import BOX_WALL, OPEN_CELL, PARCEL_ACTIVE, meets_no_wall, wall_clearance, wall_step
 
 GEOMETRIES = Path(__file__).resolve().parent.parent / "geometries"
@@ -808,6 +808,34 @@ def test_unknown_model_names_list_the_choices():
         StressModel("harris")
     assert all(repr(name) in str(err.value) for name in STRESS_MODELS)
     assert issubclass(ParcelError, ValueError) and issubclass(ParcelError, cp.CutCellPicError)
+
+
+def test_exa_garg_is_the_mfix_exa_push_then_gargs_rules():
+    """exa-garg, component by component: the mfix-exa correction of Ṽ by ∂τ (clipped against
+    (1+e)(v_s − Ṽ)), then Garg's rules with ∂χ on that result — over random states that reach every
+    branch; its χ starts at eps_hold, its τ is mfix-exa's."""
+    rng = np.random.default_rng(3)
+    combined = StressModel("exa-garg", eps_hold=0.66)
+    exa = StressModel("mfix-exa").parameters()
+    garg = StressModel("garg").parameters()
+    both = combined.parameters()
+    kernel = corrected_component
+    branches = set()
+    for _ in range(2000):
+        u, big_u = rng.normal(0, 0.3, 2)
+        grad_tau, grad_chi = rng.normal(0, 50, 2) * (rng.random(2) < 0.8)
+        g, scale, here = -9.81 * rng.choice([-1, 1]), rng.uniform(0, 1e-3), rng.random() < 0.5
+        pushed = kernel(exa, u, big_u, grad_tau, 0.0, g, scale, here)
+        expected = kernel(garg, pushed, big_u, 0.0, grad_chi, g, scale, here)
+        assert kernel(both, u, big_u, grad_tau, grad_chi, g, scale, here) == expected
+        branches.add((pushed != u, expected != pushed))
+    assert branches == {(False, False), (False, True), (True, False), (True, True)}
+    eps_s = np.array([0.5, 0.61, 0.65, 0.7])
+    tau, chi = combined.cell_fields(eps_s)
+    assert np.array_equal(tau, StressModel("mfix-exa").cell_fields(eps_s)[0])
+    assert np.array_equal(chi, [0, 0, 0, 0.7])
+    with pytest.raises(ValueError, match="eps_hold"):
+        StressModel("exa-garg", eps_cp=0.6, eps_hold=0.55)
 
 
 # ---------------------------------------------------------------------------------------------

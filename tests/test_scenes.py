@@ -40,6 +40,16 @@ def window_mean(rows, t0):
     return float(np.average(rows["pressure_drop"][sel], weights=rows["dt"][sel]))
 
 
+def test_kuipers_jet_carries_its_weight(tmp_path):
+    """The seed's spouted bed, full size and length (31 × 60 cells, 4,560 parcels, 3 s; ~35 s): with
+    exa-garg the time-averaged pressure drop over 1.5–3 s is within 10 % of the bed weight per area
+    (one run; over ten seeds the README gives mean and spread — the 5 % target is for that mean)."""
+    _, summary, rows = run_scene("kuipers_jet", tmp_path, 3.0)
+    assert summary["status"] == "completed"
+    ratio = window_mean(rows, 1.5) / summary["bed_weight_per_area"]
+    assert abs(ratio - 1) < 0.10, f"pressure drop / bed weight {ratio:.3f}"
+
+
 def test_rotated_bed_carries_the_aligned_beds_pressure_drop(tmp_path):
     """The bed turned 30° about the vertical against the aligned one, over its first 40 ms, while
     the gas lifts the packed bed (no bubbles yet, so no bubbling noise): the pressure drops over

@@ -5,7 +5,8 @@ With Garg's model and the case 1a "always rebound" fix the bed must hold close p
 ε_s within 5% of ε_cp = 0.6 at every step for 5 s) and settle to the height inventory /
 (ε_cp × cross-section).  Without the fix — and with Snider's limiter at MFIX-PIC's defaults
 (P_s = 100 Pa, β = 3, γ = 0.85) — the model cannot sustain the packing, the failure the seed
-reports: the bed overpacks far beyond ε_cp when the falling suspension lands.
+reports: the bed overpacks far beyond ε_cp when the falling suspension lands.  The exa-garg
+combination (MFIX-Exa's push, then Garg's rules from ε_hold = 0.64) holds the packing too.
 """
 
 import json
@@ -51,3 +52,14 @@ def test_garg_with_case_1a_holds_close_packing_and_settles_to_the_inventory_heig
 def test_without_the_fix_the_packing_is_not_held(tmp_path, options):
     _, monitors, _ = settle(tmp_path, 3.0, parcels_per_cell=10, **options)
     assert monitors["max_solids_fraction"].max() > 1.25 * EPS_CP
+
+
+def test_exa_garg_holds_the_packing_and_comes_to_rest(tmp_path):
+    """exa-garg: the largest ε_s stays within 5 % of ε_hold (Garg's rules) for 5 s and the bed comes
+    to rest; the push (τ → ∞ at ε_cp) holds it looser than ε_cp (measured: layers 0.58 at the floor
+    down to 0.42 at the surface), so no settled-height check against ε_cp."""
+    sim, monitors, summary = settle(tmp_path, 5.0, model="exa-garg")
+    assert summary["status"] == "completed" and monitors["time"][-1] == pytest.approx(5.0)
+    assert monitors["max_solids_fraction"].max() <= 1.05 * 0.64
+    assert sim.mppic.fields[0].max() <= EPS_CP
+    assert np.abs(sim.parcels.velocity).mean() < 0.01
