@@ -10,8 +10,9 @@ PNG drawn from that CSV only:
              out by their centre) at several resolutions: error in held volume, pressure drop and
              discharge rate versus wall time
   stability  sedimentation and the uniform bed for each solid-stress model (Snider, Garg without
-             case 1a, Garg with case 1a, the MFIX/MFiX-Exa limiter) over time step × e1 (Garg) or
-             P_s (Snider, mfix-exa): completed or blown up, and the largest ε_s / ε_cp − 1
+             case 1a, Garg with case 1a, the MFIX/MFiX-Exa limiter, exa-garg) over time step × e1
+             (Garg) or P_s (Snider, mfix-exa, exa-garg): completed or blown up, and the largest
+             ε_s / ε_cp − 1 (exa-garg holds its packs at ε_hold = 0.64: +6.7 % by design)
   scaling    wall seconds per step against cells (fixed parcels) and against parcels (fixed
              grid) over two decades, with fitted exponents
 
@@ -335,9 +336,10 @@ def plot_staircase(path, rows):
 
 # --------------------------------------------------------------------------- 3. stability
 MODELS = (("snider", dict(name="snider")), ("garg, no case 1a", dict(name="garg", case_1a=False)),
-          ("garg + case 1a", dict(name="garg", case_1a=True)), ("mfix-exa", dict(name="mfix-exa")))
+          ("garg + case 1a", dict(name="garg", case_1a=True)), ("mfix-exa", dict(name="mfix-exa")),
+          ("exa-garg", dict(name="exa-garg")))
 STABILITY = {
-    # scene: (t_end, time steps [s], second parameter values: e1 for Garg, P_s [Pa] for Snider / mfix-exa)
+    # scene: (t_end, time steps [s], second parameter values: e1 for Garg, P_s [Pa] for the others)
     "default": {"sedimentation": (3.0, (5e-4, 2e-3, 8e-3), (0.3, 0.6), (10.0, 100.0)),
                 "uniform_bed": (0.5, (2.5e-4, 1e-3, 4e-3), (0.3,), (100.0,))},
     "quick": {"sedimentation": (0.2, (1e-3, 8e-3), (0.3,), (100.0,))},

@@ -94,7 +94,8 @@ def load_scene(script: str, options: dict):
     return module.scene
 
 
-def _parse_options(pairs):
+def parse_options(pairs):
+    """The ``--set NAME=VALUE`` pairs as build() options (int, else float, else the text)."""
     options = {}
     for pair in pairs:
         if "=" not in pair:
@@ -113,7 +114,7 @@ def _parse_options(pairs):
 def _cmd_run(args: argparse.Namespace) -> int:
     from .simulation import Simulation
 
-    scene = load_scene(args.script, _parse_options(args.set))
+    scene = load_scene(args.script, parse_options(args.set))
     if args.seed is not None:  # an ensemble of runs: the same scene with other random numbers
         scene = dataclasses.replace(scene, seed=args.seed)
     sim = Simulation(scene, args.out, progress=False if args.no_progress else None)

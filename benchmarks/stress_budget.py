@@ -1,0 +1,72 @@
+"""Where a bed's weight goes: the time-averaged vertical force of A_coll against the gas's share.
+
+A time-averaged steady bed carries its weight W (per area) by the gas (the pressure drop Δp) and
+by what the solid-stress model adds to the parcels' momentum: Garg's rules and the Snider /
+mfix-exa push are not momentum-conserving, so their net impulse is a force on the solids that
+only a wall could give.  Each step the script repeats the parcel update from the same state
+without A_coll (V = Ṽ) and with the push alone (mfix-exa), on copies of the parcels, and records
+Σ m_p (V_push − Ṽ) / Δt and Σ m_p (V − V_push) / Δt (vertical, per bed area).  What Δp/W and
+these two fractions leave over is what the floor carries (the side walls are free-slip for the
+solids).  Three parcel updates per step: ~3× the run's parcel cost.
+
+    python benchmarks/stress_budget.py examples/kuipers_jet.py --t-end 3 --from 1.5 [--set parcels=18240]
+"""
+
+import argparse
+import copy
+import dataclasses
+import os
+import sys
+import tempfile
+
+import numpy as np
+
+import cutcell_pic as cp
+from cutcell_pic.cli import load_scene, parse_options
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("script")
+    ap.add_argument("--t-end", type=float, required=True)
+    ap.add_argument("--from", dest="t0", type=float, required=True, help="start of the time average [s]")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    args = ap.parse_args(argv)
+    scene = load_scene(args.script, parse_options(args.set))
+    scene = dataclasses.replace(scene, output_interval=args.t_end, snapshots=1)
+    sim = cp.Simulation(scene, tempfile.mkdtemp(prefix="stress_budget_"), progress=False)
+    phase = sim.mppic.particles
+    axis = int(np.argmax(np.abs(scene.gravity)))
+    up = -np.sign(scene.gravity[axis])
+    advance, settings, log = phase.advance, phase.settings, []
+
+    def budget_advance(parcels, dt, *fields):
+        velocities = []
+        for name in ("none", "mfix-exa"):
+            trial = copy.deepcopy(parcels)
+            phase.settings = dataclasses.replace(settings, stress=dataclasses.replace(settings.stress, name=name))
+            advance(trial, dt, *fields)
+            velocities.append(trial.velocity[:, axis])
+        phase.settings = settings
+        left = advance(parcels, dt, *fields)  # last: its sums are the ones the step deposits
+        mass = parcels.volume * parcels.density
+        push = up * mass @ (velocities[1] - velocities[0]) / dt
+        rules = up * mass @ (parcels.velocity[:, axis] - velocities[1]) / dt
+        log.append((sim.state.time + dt, dt, push, rules))
+        return left
+
+    phase.advance = budget_advance
+    summary = sim.run(t_end=args.t_end)
+    t, dt, push, rules = np.array(log).T
+    rows = np.genfromtxt(os.path.join(sim.out_dir, "monitors.csv"), delimiter=",", names=True)
+    sel, mon = t >= args.t0, rows["time"] >= args.t0
+    weight = summary["bed_weight_per_area"] * scene.bed_cross_section(sim.cells)
+    dp = np.average(rows["pressure_drop"][mon], weights=rows["dt"][mon]) / summary["bed_weight_per_area"]
+    shares = [np.average(f[sel], weights=dt[sel]) / weight for f in (push, rules)]
+    print(f"{scene.name}, t ≥ {args.t0:g} s ({summary['status']} at t = {t[-1]:.3g} s), fractions of the bed weight: "
+          f"gas (Δp) {dp:.3f}, A_coll push {shares[0]:+.3f}, Garg's rules {shares[1]:+.3f}, "
+          f"left to the floor {1 - dp - sum(shares):+.3f}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
