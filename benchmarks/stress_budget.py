@@ -4,10 +4,11 @@ A time-averaged steady bed carries its weight W (per area) by the gas (the press
 by what the solid-stress model adds to the parcels' momentum: Garg's rules and the Snider /
 mfix-exa push are not momentum-conserving, so their net impulse is a force on the solids that
 only a wall could give.  Each step the script repeats the parcel update from the same state
-without A_coll (V = Ṽ) and with the push alone (mfix-exa), on copies of the parcels, and records
-Σ m_p (V_push − Ṽ) / Δt and Σ m_p (V − V_push) / Δt (vertical, per bed area).  What Δp/W and
+without A_coll (V = Ṽ), on a copy of the parcels, and records Σ m_p (V − Ṽ) / Δt (vertical, per
+bed area); for exa-garg also with the push alone (mfix-exa), splitting that into the push,
+Σ m_p (V_push − Ṽ) / Δt, and Garg's rules, Σ m_p (V − V_push) / Δt.  What Δp/W and
 these two fractions leave over is what the floor carries (the side walls are free-slip for the
-solids).  Three parcel updates per step: ~3× the run's parcel cost.
+solids).  Two or three parcel updates per step: 2–3× the run's parcel cost.
 
     python benchmarks/stress_budget.py examples/kuipers_jet.py --t-end 3 --from 1.5 [--set parcels=18240]
 """
@@ -39,10 +40,11 @@ def main(argv=None):
     axis = int(np.argmax(np.abs(scene.gravity)))
     up = -np.sign(scene.gravity[axis])
     advance, settings, log = phase.advance, phase.settings, []
+    trials = ("none", "mfix-exa") if settings.stress.name == "exa-garg" else ("none",)
 
     def budget_advance(parcels, dt, *fields):
         velocities = []
-        for name in ("none", "mfix-exa"):
+        for name in trials:
             trial = copy.deepcopy(parcels)
             phase.settings = dataclasses.replace(settings, stress=dataclasses.replace(settings.stress, name=name))
             advance(trial, dt, *fields)
@@ -50,22 +52,23 @@ def main(argv=None):
         phase.settings = settings
         left = advance(parcels, dt, *fields)  # last: its sums are the ones the step deposits
         mass = parcels.volume * parcels.density
-        push = up * mass @ (velocities[1] - velocities[0]) / dt
-        rules = up * mass @ (parcels.velocity[:, axis] - velocities[1]) / dt
-        log.append((sim.state.time + dt, dt, push, rules))
+        total = up * mass @ (parcels.velocity[:, axis] - velocities[0]) / dt
+        push = up * mass @ (velocities[-1] - velocities[0]) / dt  # 0 without the split
+        log.append((sim.state.time + dt, dt, total, push))
         return left
 
     phase.advance = budget_advance
     summary = sim.run(t_end=args.t_end)
-    t, dt, push, rules = np.array(log).T
+    t, dt, total, push = np.array(log).T
     rows = np.genfromtxt(os.path.join(sim.out_dir, "monitors.csv"), delimiter=",", names=True)
     sel, mon = t >= args.t0, rows["time"] >= args.t0
     weight = summary["bed_weight_per_area"] * scene.bed_cross_section(sim.cells)
     dp = np.average(rows["pressure_drop"][mon], weights=rows["dt"][mon]) / summary["bed_weight_per_area"]
-    shares = [np.average(f[sel], weights=dt[sel]) / weight for f in (push, rules)]
-    print(f"{scene.name}, t ≥ {args.t0:g} s ({summary['status']} at t = {t[-1]:.3g} s), fractions of the bed weight: "
-          f"gas (Δp) {dp:.3f}, A_coll push {shares[0]:+.3f}, Garg's rules {shares[1]:+.3f}, "
-          f"left to the floor {1 - dp - sum(shares):+.3f}")
+    a_coll, pushed = (np.average(f[sel], weights=dt[sel]) / weight for f in (total, push))
+    split = f" (push {pushed:+.3f}, Garg's rules {a_coll - pushed:+.3f})" if len(trials) > 1 else ""
+    print(f"{scene.name} ({settings.stress.name}), t ≥ {args.t0:g} s ({summary['status']} at t = {t[-1]:.3g} s), "
+          f"fractions of the bed weight: gas (Δp) {dp:.3f}, A_coll {a_coll:+.3f}{split}, "
+          f"left to the floor {1 - dp - a_coll:+.3f}")
 
 
 if __name__ == "__main__":
