@@ -40,9 +40,11 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
     (with Garg's model alone the jet became a standing spout that drew the annulus' gas, and the
     Kuipers bed carried 0.85 of its weight); it cannot stop a pack that moves as a whole (the clip
     allows no more than (1+e)(v_s − Ṽ), and mfix-exa alone overfilled cells to ε_s > 1 within
-    1.5 s), which Garg's rules do above ε_hold.  Measured (README): the Kuipers jet carries 0.965
-    of its weight over ten seeds (0.95–0.96 for ε_hold 0.64–0.70), 0.92 with 4× the parcels; the
-    uniformly fluidized bed 1.085 (Garg alone: 0.97), so that scene keeps Garg's model.
+    1.5 s), which Garg's rules do above ε_hold.  Measured (README): with e = 0 (``restitution``:
+    a slow parcel is brought up to the local mean, not past it) the Kuipers jet carries 1.00 of its
+    weight over ten seeds and with 4× and 10× the parcels (e = 0.85: 0.965, 0.92, 0.91); the
+    uniformly fluidized bed 1.09 (e = 0.85) / 1.20 (e = 0) (Garg alone: 0.97), so that scene keeps
+    Garg's model.
 """
 
 from __future__ import annotations
