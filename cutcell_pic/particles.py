@@ -570,8 +570,8 @@ def _pack_faces(out, u_d, p, tau, chi, aperture, d, h, periodic):
     is the one of the next interior face (a parcel at a wall still feels the hydrostatic
     gradient), the stress gradients are zero (no packing gradient through walls); on a periodic
     axis all are the wrapped differences (f_0 − f_{n−1})/h.  Closed faces carry none
-    (interpolation skips them).  The stress fields' quotients are taken also where they are flat (0/h = 0
-    as before): skipping the division there mispredicted on noisy packs, 1.5× the time at 10⁴ parcels.
+    (interpolation skips them).  The stress fields' quotients are taken also where they are flat
+    (0/h = 0): skipping the division there mispredicted on noisy packs, 1.5× the time at 10⁴ parcels.
     """
     sx, sy, sz = aperture.shape
     n_d = p.shape[d]

@@ -13,6 +13,7 @@ exactly: the same steps, the same random numbers, the same results as an uninter
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import sys
@@ -177,8 +178,7 @@ class Simulation:
             "gas": {"density": s.gas.density, "viscosity": s.gas.viscosity}, "gravity": list(s.gravity),
             "solids": None if s.solids is None else {
                 "diameter": s.solids.diameter, "density": s.solids.density, "solids_fraction": s.solids.solids_fraction,
-                "drag_law": s.particles.drag_law, "stress_model": s.particles.stress.name,
-                "eps_cp": s.particles.stress.eps_cp, "e1": s.particles.stress.e1, "e2": s.particles.stress.e2},
+                "drag_law": s.particles.drag_law, "stress": dataclasses.asdict(s.particles.stress)},
             "seed": s.seed, "time": self.state.time, "steps": self.state.n_steps, "wall_time": wall,
             "parcels": len(self.parcels) if self.parcels is not None else 0,
             "bed_weight_per_area": weight, "time_averaged_pressure_drop": dp_avg,

@@ -35,10 +35,10 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
 
 ``"exa-garg"`` — this package's combination: the mfix-exa push (τ with its singularity at ε_cp),
     then Garg's rules (with case 1a) on its result, with χ = ε_s where ε_s ≥ ε_hold (default 0.64,
-    random close packing of equal spheres; Scott & Kilgour 1969), else 0.  The push is what makes
-    a pack near ε_cp flow toward lower packing — the annulus of a jet closes in behind each bubble
-    (with Garg's model alone the jet became a standing spout that drew the annulus' gas, and the
-    Kuipers bed carried 0.85 of its weight); it cannot stop a pack that moves as a whole (the clip
+    random close packing of equal spheres; Scott & Kilgour 1969), else 0.  With the push a pack
+    near ε_cp flows toward lower packing and the Kuipers jet bubbles (with Garg's model alone the
+    jet became a standing spout that drew the annulus' gas, and the bed carried 0.85 of its weight;
+    Garg alone with its rules from 0.63 instead of 0.6: 0.90, one seed); the push cannot stop a pack that moves as a whole (the clip
     allows no more than (1+e)(v_s − Ṽ), and mfix-exa alone overfilled cells to ε_s > 1 within
     1.5 s), which Garg's rules do above ε_hold.  Measured (README): with e = 0 (``restitution``:
     a slow parcel is brought up to the local mean, not past it) the Kuipers jet carries 1.00 of its

@@ -819,15 +819,14 @@ def test_exa_garg_is_the_mfix_exa_push_then_gargs_rules():
     exa = StressModel("mfix-exa").parameters()
     garg = StressModel("garg").parameters()
     both = combined.parameters()
-    kernel = corrected_component
     branches = set()
     for _ in range(2000):
         u, big_u = rng.normal(0, 0.3, 2)
         grad_tau, grad_chi = rng.normal(0, 50, 2) * (rng.random(2) < 0.8)
         g, scale, here = -9.81 * rng.choice([-1, 1]), rng.uniform(0, 1e-3), rng.random() < 0.5
-        pushed = kernel(exa, u, big_u, grad_tau, 0.0, g, scale, here)
-        expected = kernel(garg, pushed, big_u, 0.0, grad_chi, g, scale, here)
-        assert kernel(both, u, big_u, grad_tau, grad_chi, g, scale, here) == expected
+        pushed = corrected_component(exa, u, big_u, grad_tau, 0.0, g, scale, here)
+        expected = corrected_component(garg, pushed, big_u, 0.0, grad_chi, g, scale, here)
+        assert corrected_component(both, u, big_u, grad_tau, grad_chi, g, scale, here) == expected
         branches.add((pushed != u, expected != pushed))
     assert branches == {(False, False), (False, True), (True, False), (True, True)}
     eps_s = np.array([0.5, 0.61, 0.65, 0.7])

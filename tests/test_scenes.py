@@ -41,13 +41,16 @@ def window_mean(rows, t0):
 
 
 def test_kuipers_jet_carries_its_weight(tmp_path):
-    """The seed's spouted bed, full size and length (31 × 60 cells, 4,560 parcels, 3 s; ~35 s): with
-    exa-garg the time-averaged pressure drop over 1.5–3 s is within 10 % of the bed weight per area
-    (one run; over ten seeds the README gives mean and spread — the 5 % target is for that mean)."""
+    """The seed's spouted bed, full size and length (31 × 60 cells, 4,560 parcels, 3 s; ~35 s): the
+    time-averaged pressure drop over 1.5–3 s is within 5 % of the bed weight per area, the issue's
+    bound (seed 0: 0.988; over ten seeds, README, mean 1.004 and sd 0.050, so one run may miss it:
+    a miss here asks for the ensemble, not a wider bound); summary.json records the stress model."""
     _, summary, rows = run_scene("kuipers_jet", tmp_path, 3.0)
     assert summary["status"] == "completed"
     ratio = window_mean(rows, 1.5) / summary["bed_weight_per_area"]
-    assert abs(ratio - 1) < 0.10, f"pressure drop / bed weight {ratio:.3f}"
+    assert abs(ratio - 1) < 0.05, f"pressure drop / bed weight {ratio:.3f}"
+    assert summary["solids"]["stress"] == {**summary["solids"]["stress"], "name": "exa-garg", "restitution": 0.0,
+                                           "eps_hold": 0.64}
 
 
 def test_rotated_bed_carries_the_aligned_beds_pressure_drop(tmp_path):
