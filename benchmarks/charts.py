@@ -208,9 +208,10 @@ def _plt():
 # ---------------------------------------------------------------------------- 1. accuracy
 ACCURACY = {
     # scene: (t_end, t_avg, [(refine, parcels), ...]); the last pair is the finest, the reference.
-    # Every point keeps ≥ ~2.5 parcels per bed cell (see SCALING)
+    # Every point keeps ≥ ~2.5 parcels per bed cell (see SCALING); the Kuipers jet needs ≥ 4,560 parcels
+    # on its grid (fewer: a parcel's solids overfill a wall cell, ε_s > 1, and the run is refused at seeding)
     "default": {"uniform_bed": (1.2, 0.4, [(0.5, 2000), (0.5, 8000), (1, 8000), (1, 16000), (1.5, 32000)]),
-                "kuipers_jet": (1.5, 0.5, [(1, 2280), (1, 4560), (1, 18240), (2, 9120), (2, 36480)])},
+                "kuipers_jet": (1.5, 0.5, [(1, 4560), (1, 9120), (1, 18240), (2, 18240), (2, 36480)])},
     "quick": {"uniform_bed": (0.15, 0.05, [(0.5, 1000), (0.5, 3000), (1, 8000)]),
               "kuipers_jet": (0.15, 0.05, [(0.5, 1140), (1, 4560)])},
 }
