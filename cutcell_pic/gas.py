@@ -646,6 +646,8 @@ class GasSolver:
         smoothed-aggregation AMG V-cycle (pyamg; Vaněk, Mandel & Brezina 1996), to 1e-13 of |rhs|
         or to ``atol``.
 
+        pyamg draws its random vectors (the smoother's spectral-radius estimate) from numpy's global
+        generator: the hierarchy is built from a fixed seed (`_seeded`), so a run repeats bit for bit.
         The hierarchy is built once and kept while CG still converges within twice the
         iterations it took when built (ε_g and β change little per step); then it is rebuilt."""
         import pyamg
@@ -654,7 +656,7 @@ class GasSolver:
         for rebuilt in (False, True):
             cached = None if rebuilt else self._hierarchies.get(name)
             if cached is None:
-                cached = [pyamg.smoothed_aggregation_solver(csr, symmetry="symmetric", max_coarse=500), None]
+                cached = [_seeded(pyamg.smoothed_aggregation_solver, csr, symmetry="symmetric", max_coarse=500), None]
             count = [0]
 
             def tick(_x):
@@ -874,3 +876,14 @@ def _node_geometry(geom, coords, periodic, grid):
             inside = np.ascontiguousarray(ind.reshape(len(coords[ua]), len(coords[va]), len(along)).transpose(order)) > 0.5
     assert inside.shape == shape
     return inside, up, dn
+
+
+def _seeded(build, *args, **kwargs):
+    """``build(*args, **kwargs)`` with numpy's global random generator seeded to 0, and the caller's
+    state of it put back afterwards."""
+    saved = np.random.get_state()
+    np.random.seed(0)
+    try:
+        return build(*args, **kwargs)
+    finally:
+        np.random.set_state(saved)

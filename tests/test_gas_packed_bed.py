@@ -154,6 +154,24 @@ def test_multigrid_and_direct_pressure_solvers_agree(tilted_column):
         assert np.max(np.abs(fields["amg"].u[d] - fields["direct"].u[d])) < 1e-9 * 0.1
 
 
+def test_multigrid_runs_repeat_bit_for_bit(tilted_column):
+    """pyamg draws unseeded random vectors while it builds a hierarchy (the spectral radius of
+    the smoother): without a fixed seed two runs differ at round-off and a bubbling bed's
+    realizations drift apart.  Built from a seeded state, the same run gives the same field bit
+    for bit whatever the global numpy random state, and that state is left as the caller had it."""
+    fields = []
+    for seed in (1, 2):
+        np.random.seed(seed)
+        expected = np.random.rand()
+        np.random.seed(seed)
+        _, state, _ = tilted_bed(tilted_column, 8, merge=False, pressure_solver="amg")
+        assert np.random.rand() == expected  # the caller's random state, untouched
+        fields.append(state)
+    np.testing.assert_array_equal(fields[0].p, fields[1].p)
+    for d in range(3):
+        np.testing.assert_array_equal(fields[0].u[d], fields[1].u[d])
+
+
 @pytest.fixture(scope="module")
 def merged_errors(tilted_column):
     """Relative error of the axial gradient vs Ergun with the default merging, at 8 and 16 cells across."""
