@@ -11,6 +11,7 @@ these two fractions leave over is what the floor carries (the side walls are fre
 solids).  Two or three parcel updates per step: 2–3× the run's parcel cost.
 
     python benchmarks/stress_budget.py examples/kuipers_jet.py --t-end 3 --from 1.5 [--set parcels=18240]
+    python benchmarks/stress_budget.py examples/uniform_bed.py --restart out/uniform_bed/checkpoint.npz --t-end 8.7 --from 7.2
 """
 
 import argparse
@@ -32,6 +33,7 @@ def main(argv=None):
     ap.add_argument("--t-end", type=float, required=True)
     ap.add_argument("--from", dest="t0", type=float, required=True, help="start of the time average [s]")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument("--restart", metavar="CHECKPOINT", help="continue a run's checkpoint.npz (a late window without its start)")
     args = ap.parse_args(argv)
     scene = load_scene(args.script, parse_options(args.set))
     scene = dataclasses.replace(scene, output_interval=args.t_end, snapshots=1)
@@ -58,15 +60,19 @@ def main(argv=None):
         return left
 
     phase.advance = budget_advance
-    summary = sim.run(t_end=args.t_end)
+    try:
+        status = sim.run(t_end=args.t_end, restart=args.restart)["status"]
+    except cp.SimulationError as error:  # a blow-up: the budget of the window it reached
+        status = f"stopped: {error}"
     t, dt, total, push = np.array(log).T
     rows = np.genfromtxt(os.path.join(sim.out_dir, "monitors.csv"), delimiter=",", names=True)
     sel, mon = t >= args.t0, rows["time"] >= args.t0
-    weight = summary["bed_weight_per_area"] * scene.bed_cross_section(sim.cells)
-    dp = np.average(rows["pressure_drop"][mon], weights=rows["dt"][mon]) / summary["bed_weight_per_area"]
+    bed_weight = sim.bed_weight_per_area()
+    weight = bed_weight * scene.bed_cross_section(sim.cells)
+    dp = np.average(rows["pressure_drop"][mon], weights=rows["dt"][mon]) / bed_weight
     a_coll, pushed = (np.average(f[sel], weights=dt[sel]) / weight for f in (total, push))
     split = f" (push {pushed:+.3f}, Garg's rules {a_coll - pushed:+.3f})" if len(trials) > 1 else ""
-    print(f"{scene.name} ({settings.stress.name}), t ≥ {args.t0:g} s ({summary['status']} at t = {t[-1]:.3g} s), "
+    print(f"{scene.name} ({settings.stress.name}), t ≥ {args.t0:g} s ({status} at t = {t[-1]:.4g} s), "
           f"fractions of the bed weight: gas (Δp) {dp:.3f}, A_coll {a_coll:+.3f}{split}, "
           f"left to the floor {1 - dp - a_coll:+.3f}")
 

@@ -17,7 +17,17 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
                                               else        u = e2 u         ("slow down", case 1b)
       u·U ≤ 0:                                U·D > 0   → u = U − e1 rel
     and, with ``case_1a``, a parcel falling into a pack (D·g < 0, u·g > 0) always rebounds,
-    u = −e1 u — the fix the seed says made the solver unconditionally stable.
+    u = −e1 u — the fix the seed says made the solver unconditionally stable.  With ``eps_max``,
+    in cells at ε_s ≥ eps_max a parcel moving into denser packing along any direction rebounds
+    the same way (u·D < 0 → u = −e1 u), in any pack, held or not.
+
+    Why ``eps_max``: the rules bound no packing.  "Slow down" only halves a parcel's step into a
+    pack that moves as a whole with it, and case 1a acts along gravity in held packs; a free
+    pack the gas presses together (or one whose hold flickers with parcel noise) fills on.  The
+    uniformly fluidized bed on the seed's grid ran 7.57 s with Garg's model and then overfilled a
+    cell four rows above the floor to ε_s > 1 (its neighbour above was a void, its pack's hold
+    came and went from step to step); with eps_max = 0.64 the run reached 10 s, its fullest cell at
+    most 0.81 (restarted from the 7.2 s checkpoint: through 7.57 s, peak 0.90, back to 0.71; README).
 
     Garg's corrections are not momentum-conserving: a rebound pushes the parcel without pushing
     the pack back, and case 1a takes the pack to be at rest, held by a wall.  That is right for a
@@ -74,6 +84,8 @@ class StressModel:
     wall_supported : case 1a only in (and next to) packs held by a wall; False: everywhere, as
         Garg and MFIX apply it
     eps_hold : exa-garg: the solids fraction from which Garg's rules act (≥ eps_cp)
+    eps_max : Garg's rules, exa-garg: the solids fraction from which a parcel moving into denser
+        packing rebounds along every direction, held pack or not (None: off)
     """
 
     name: str = "garg"
@@ -87,6 +99,7 @@ class StressModel:
     case_1a: bool = True
     wall_supported: bool = True
     eps_hold: float = 0.64
+    eps_max: float | None = None
 
     def __post_init__(self):
         if self.name not in STRESS_MODELS:
@@ -95,6 +108,8 @@ class StressModel:
             raise ValueError(f"close packing eps_cp must lie in (0, 1), not {self.eps_cp}")
         if self.model_id == EXA_GARG and not self.eps_cp <= self.eps_hold < 1:
             raise ValueError(f"exa-garg's eps_hold must lie in [eps_cp, 1) = [{self.eps_cp}, 1), not {self.eps_hold}")
+        if self.eps_max is not None and not self.eps_cp < self.eps_max < 1:
+            raise ValueError(f"eps_max must lie in (eps_cp, 1) = ({self.eps_cp}, 1), not {self.eps_max}")
 
     @property
     def model_id(self) -> int:
@@ -134,11 +149,12 @@ def stress_scale(params, eps_s, rho_p, dt, tau_p):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def corrected_component(params, u, big_u, grad_tau, grad_chi, gravity, scale, rebound_here):
+def corrected_component(params, u, big_u, grad_tau, grad_chi, gravity, scale, rebound_here, overpacked):
     """One Cartesian component of Ṽ_p → V^{n+1} by the chosen model (the models act per direction).
 
     u = Ṽ_d, big_u = v_s,d, grad_tau = ∂τ/∂x_d, grad_chi = ∂χ/∂x_d and gravity = g_d at the parcel;
-    ``scale`` from `stress_scale`; ``rebound_here``: Garg's case 1a may act in the parcel's cell.
+    ``scale`` from `stress_scale`; ``rebound_here``: Garg's case 1a may act in the parcel's cell;
+    ``overpacked``: the cell is at ε_s ≥ eps_max (a parcel moving into denser packing rebounds).
     exa-garg: the mfix-exa push, then Garg's rules on its result.
     """
     model = int(params[0])
@@ -168,6 +184,7 @@ def corrected_component(params, u, big_u, grad_tau, grad_chi, gravity, scale, re
             u = e2 * u
     elif big_u * big_d > 0.0:
         u = big_u - e1 * rel
-    if params[4] > 0.5 and rebound_here and big_d * gravity < 0.0 and u * gravity > 0.0:
+    if (overpacked and u * big_d < 0.0) or (params[4] > 0.5 and rebound_here and big_d * gravity < 0.0
+                                             and u * gravity > 0.0):
         u = -e1 * u
     return u
