@@ -9,8 +9,8 @@ face weights w_pf the parcels use to read u_g.
 
 The pressure gradient has two sides too: the gas feels −ε_g,f ∂p/∂x_f, the parcels −V_p ∂p/∂x read
 with the weights w_pf.  ``face_gas_fraction="deposit"`` takes ε_g,f = 1 − Σ_p w_pf V_p / V_f, so on
-each face the two add up to V_f ∂p/∂x_f (momentum-consistent); "cell-mean" (default, as the gas
-solver averages any ε_g) takes the mean of the two cells' ε_g, which holds the same solids but
+each face the two add up to V_f ∂p/∂x_f (momentum-consistent); "cell-mean" (default, the gas
+solver's own face average) takes the mean of the two cells' ε_g, which holds the same solids but
 not in the same places.  Measured: in the uniformly fluidized bed after 10 s on the seed's grid
 (cell-mean) the parcels felt 0.646 of the bed's weight from ∇p while the gas's ∫ ε_s ∇p was 0.501
 (the face deposit alternated from face to face, 0.40 / 0.61 / 0.50 / 0.56 on the lowest y-faces,
