@@ -60,16 +60,16 @@ def measure(name, n_parcels, steps):
     p = -1.2 * 9.81 * grid.cell_center_points()[..., 2]
     parcels.sort_by_cell(grid)
     dt = 2e-4
-    eps_s, v_s, *_ = phase.deposit(parcels)
+    eps_s, v_s, _, _ = phase.deposit(parcels)
     phase.advance(parcels, dt, u, p, eps_s, v_s, 1.2, 1.8e-5, (0, 0, -9.81))  # warm-up / JIT
-    eps_s, v_s, *_ = phase.deposit(parcels, appended=0)
+    eps_s, v_s, _, _ = phase.deposit(parcels, appended=0)
     wall = np.zeros(2)  # deposit (the fields from the advance's sums), advance
     cpu = np.zeros(2)
     for _ in range(steps):
         w0, c0 = time.perf_counter(), time.process_time()
         phase.advance(parcels, dt, u, p, eps_s, v_s, 1.2, 1.8e-5, (0, 0, -9.81))
         w1, c1 = time.perf_counter(), time.process_time()
-        eps_s, v_s, *_ = phase.deposit(parcels, appended=0)
+        eps_s, v_s, _, _ = phase.deposit(parcels, appended=0)
         w2, c2 = time.perf_counter(), time.process_time()
         wall += (w2 - w1, w1 - w0)
         cpu += (c2 - c1, c1 - c0)

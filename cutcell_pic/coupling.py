@@ -1,23 +1,11 @@
 """Two-way coupling of the gas and the parcels: one MPPIC time step in the seed's order.
 
-    1. backward estimation: parcels → ε_s, v_s per cell, drag β, β v_s and ε_s per face
+    1. backward estimation: parcels → ε_s, v_s per cell, drag β and β v_s per face
     2. gas: ε_g = 1 − ε_s, solve with the drag implicit (`GasSolver.step`)
     3–7. parcels: interpolation, drag and body force, A_coll, move, walls (`ParticlePhase.advance`)
 
 One drag, two sides: the gas feels β_f (v_s,f − u_f) with β_f = Σ_p w_pf β̃_p V_p / V_f from the same
 face weights w_pf the parcels use to read u_g.
-
-The pressure gradient has two sides too: the gas feels −ε_g,f ∂p/∂x_f, the parcels −V_p ∂p/∂x read
-with the weights w_pf.  ``face_gas_fraction="deposit"`` takes ε_g,f = 1 − Σ_p w_pf V_p / V_f, so on
-each face the two add up to V_f ∂p/∂x_f (momentum-consistent); "cell-mean" (default, the gas
-solver's own face average) takes the mean of the two cells' ε_g, which holds the same solids but
-not in the same places.  Measured: in the uniformly fluidized bed after 10 s on the seed's grid
-(cell-mean) the parcels felt 0.646 of the bed's weight from ∇p while the gas's ∫ ε_s ∇p was 0.501
-(the face deposit alternated from face to face, 0.40 / 0.61 / 0.50 / 0.56 on the lowest y-faces,
-which the cells' mean smooths away) and Δp had fallen to 0.93 W: the missing 13 % looked like a
-load on the floor.  With "deposit" the bed carried 0.99 W over 1.5–3 s, the Kuipers jet 1.05 W
-(mean of ten seeds; 1.00 with cell-mean), and four scene and sedimentation tests moved past their
-bounds, so it is not yet the default (README).
 """
 
 from __future__ import annotations
@@ -29,7 +17,6 @@ from .gas import GasSolver, GasState
 from .particles import Parcels, ParticlePhase
 
 MIN_GAS_FRACTION = 0.05  # the gas sees at least this much room; the solids' own fraction is kept exactly
-FACE_GAS_FRACTIONS = ("cell-mean", "deposit")
 
 
 class CouplingError(CutCellPicError, RuntimeError):
@@ -40,10 +27,7 @@ class MPPIC:
     """Gas solver + particle phase + parcels, advanced together."""
 
     def __init__(self, gas: GasSolver, particles: ParticlePhase, parcels: Parcels, parcel_cfl: float = 0.3,
-                 seed: int = 0, face_gas_fraction: str = "cell-mean"):
-        if face_gas_fraction not in FACE_GAS_FRACTIONS:
-            raise ValueError(f"face_gas_fraction must be one of {FACE_GAS_FRACTIONS}, not {face_gas_fraction!r}")
-        self.face_gas_fraction = face_gas_fraction
+                 seed: int = 0):
         self.gas = gas
         self.particles = particles
         self.parcels = parcels
@@ -76,23 +60,21 @@ class MPPIC:
 
     def deposit(self, appended: int | None = None):
         """The fields of the parcels (`ParticlePhase.deposit`; ``appended``: complete the last advance's sums)."""
-        eps_s, v_s, beta, beta_vs, face_solids = self.particles.deposit(self.parcels, appended)
+        eps_s, v_s, beta, beta_vs = self.particles.deposit(self.parcels, appended)
         with np.errstate(invalid="ignore", divide="ignore"):
             v_face = [np.where(b > 0, bv / np.where(b > 0, b, 1.0), 0.0) for b, bv in zip(beta, beta_vs)]
-        eps_face = ([np.clip(1.0 - f, MIN_GAS_FRACTION, 1.0) for f in face_solids]
-                    if self.face_gas_fraction == "deposit" else None)
-        self.fields = (eps_s, v_s, beta, v_face, eps_face)
+        self.fields = (eps_s, v_s, beta, v_face)
         return self.fields
 
     def step(self, state: GasState, dt: float) -> dict:
         """Advance gas and parcels by ``dt``; raises `CouplingError` when a cell is overfilled (ε_s > 1)."""
-        eps_s, v_s, beta, v_face, eps_face = self.fields if self.fields is not None else self.deposit()
+        eps_s, v_s, beta, v_face = self.fields if self.fields is not None else self.deposit()
         if eps_s.size and eps_s.max() > 1.0:
             where = tuple(int(v) for v in np.unravel_index(np.argmax(eps_s), eps_s.shape))
             raise CouplingError(f"solids fraction {eps_s.max():.3g} > 1 in cell {where} at t = {state.time:.6g} s: "
                                 f"the solid-stress model did not hold the packing (the run blew up)")
         eps_g = np.clip(1.0 - eps_s, MIN_GAS_FRACTION, 1.0)
-        info = self.gas.step(state, dt, eps_g=eps_g, beta=beta, v_s=v_face, eps_dt=self.eps_dt, eps_face=eps_face)
+        info = self.gas.step(state, dt, eps_g=eps_g, beta=beta, v_s=v_face, eps_dt=self.eps_dt)
         self.eps_dt = dt
         left = self.particles.advance(self.parcels, dt, state.u, state.p, eps_s, v_s, self.gas.rho, self.gas.mu,
                                       self.gas.gravity)

@@ -38,8 +38,7 @@ class SolverError(CutCellPicError, RuntimeError):
 
 @dataclass
 class GasState:
-    """The gas fields at one time: face velocities (interstitial), cell pressure, ε_g (and on the
-    faces, where the last step was given it: ``eps_face``, else None for the cells' mean)."""
+    """The gas fields at one time: face velocities (interstitial), cell pressure, ε_g."""
 
     u: list
     p: np.ndarray
@@ -47,7 +46,6 @@ class GasState:
     time: float = 0.0
     n_steps: int = 0
     outlet_velocity: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    eps_face: list | None = None
 
 
 @dataclass(frozen=True)
@@ -435,15 +433,12 @@ class GasSolver:
             limit = min(limit, float(per_face.min()))
         return min(dt_max, cfl * limit)
 
-    def step(self, state: GasState, dt: float, eps_g=None, beta=None, v_s=None, eps_dt: float | None = None,
-             eps_face=None) -> dict:
+    def step(self, state: GasState, dt: float, eps_g=None, beta=None, v_s=None, eps_dt: float | None = None) -> dict:
         """Advance the gas by ``dt``.
 
         ``eps_g`` (cells) is the new gas fraction (default: unchanged), reached over ``eps_dt``
         (default ``dt``; the coupling passes the parcels' last step); ``beta`` and ``v_s`` are
-        tuples of three face arrays (drag coefficient [kg/m^3/s] and solids velocity), default 0;
-        ``eps_face`` the new gas fraction on the faces (three arrays; default the cells' κ-weighted
-        mean, `_face_eps`), in the fluxes, the inertia and −ε_g ∇p.
+        tuples of three face arrays (drag coefficient [kg/m^3/s] and solids velocity), default 0.
         Returns statistics (continuity residual, pressure-solve share).  Raises `SolverError`
         for a time step above the convective limit or a non-finite result.
         """
@@ -459,7 +454,7 @@ class GasSolver:
                               f"(advection at the fastest face) at t = {state.time:.6g} s")
         shape = self.grid.shape
         eps_new = state.eps_g if eps_g is None else np.asarray(eps_g, dtype=float)
-        eps_f = self._face_eps(eps_new) if eps_face is None else [np.array(e, dtype=float) for e in eps_face]
+        eps_f = self._face_eps(eps_new)
         zeros = [np.zeros(face_shape(shape, d)) for d in range(3)]
         beta = zeros if beta is None else [np.asarray(b, dtype=float) for b in beta]
         v_s = zeros if v_s is None else [np.asarray(v, dtype=float) for v in v_s]
@@ -499,7 +494,6 @@ class GasSolver:
             state.outlet_velocity = out_u_star + out_coef * dp.ravel()[self.outlet_cells] / self.outlet_distance
         state.p += dp
         state.eps_g = eps_new.copy()
-        state.eps_face = None if eps_face is None else eps_f
         state.time += dt
         state.n_steps += 1
         self._check_finite(state, after_step=True)
@@ -759,7 +753,7 @@ class GasSolver:
 
     def flow_rate(self, state: GasState, axis: int, index: int) -> float:
         """Gas volume flow Σ A|f| ε_f u_f through the plane of ``axis``-faces number ``index`` [m^3/s]."""
-        eps_f = (self._face_eps(state.eps_g) if state.eps_face is None else state.eps_face)[axis]
+        eps_f = self._face_eps(state.eps_g)[axis]
         flux = self.aperture[axis] * self.face_areas[axis] * eps_f * state.u[axis]
         return float(np.take(flux, index, axis=axis).sum())
 

@@ -291,9 +291,9 @@ class ParticlePhase:
         self.everywhere = np.ones(self.kappa.shape, dtype=np.bool_)  # case 1a unrestricted (or not used)
         self._seats = {}  # gravity → the cells a pack can rest on (`wall_supported_packs`)
         nx, ny, nz = grid.shape
-        # Σ w V_p, Σ w V_p v_p per cell and Σ w β̃ V_p, Σ w β̃ V_p v_p,d, Σ w V_p per d-face, filled by `advance` or `deposit`
-        self._sums = (np.zeros((nx * ny * nz, 4)), (np.zeros(((nx + 1) * ny * nz, 3)), np.zeros((nx * (ny + 1) * nz, 3)),
-                                                    np.zeros((nx * ny * (nz + 1), 3))))
+        # Σ w V_p, Σ w V_p v_p per cell and Σ w β̃ V_p, Σ w β̃ V_p v_p,d per d-face, filled by `advance` or `deposit`
+        self._sums = (np.zeros((nx * ny * nz, 4)), (np.zeros(((nx + 1) * ny * nz, 2)), np.zeros((nx * (ny + 1) * nz, 2)),
+                                                    np.zeros((nx * ny * (nz + 1), 2))))
         self._advanced = False  # the sums hold the parcels the last advance moved
         # what `advance` reads per node: u_d, ∂p/∂x_d, the stress gradient per d-face; ε_s, v_s per cell
         self._packs = ([np.empty((a.size, 4)) for a in self.aperture], np.empty((nx * ny * nz, 4)))
@@ -395,12 +395,9 @@ class ParticlePhase:
             raise ParcelError(f"{len(bad)} parcels lie outside the fluid, e.g. parcel {bad[0]} at {parcels.position[bad[0]]}")
 
     def deposit(self, parcels: Parcels, appended: int | None = None):
-        """Backward estimation: ε_s and v_s per cell, drag coefficient β, β v_s and ε_s per face.
+        """Backward estimation: ε_s and v_s per cell, drag coefficient β and β v_s per face.
 
-        Returns (eps_s, v_s (nx,ny,nz,3), beta, beta_vs, face_solids (3 face arrays each)).
-        face_solids is Σ w V_p / V_f with the face lattice's weights, the ones the parcels read ∇p
-        with: a gas that takes 1 − face_solids as its ε_g on the faces feels −ε_g ∇p where the
-        parcels feel −V_p ∇p, and the two add up to ∇p on every face (`MPPIC.deposit`).
+        Returns (eps_s, v_s (nx,ny,nz,3), beta (3 face arrays), beta_vs (3 face arrays)).
         Σ_cells ε_s κV = Σ_parcels V_p to round-off: weights are renormalized over fluid cells,
         small cells hand their share to their merge target, a cut cell filled beyond ε_s = 1 passes
         its excess to its open neighbours, and no cell is clipped.  The drag of a merged group is
@@ -426,14 +423,12 @@ class ParticlePhase:
         eps_s, v_s = _spread_overfull(eps_s.reshape(self.kappa.shape), v_s.reshape(self.kappa.shape + (3,)), self.kappa,
                                       self.fluid_volume, self.aperture[0], self.aperture[1], self.aperture[2],
                                       self.grid.face_areas, 1.0)
-        beta, beta_vs, face_solids = [], [], []
+        beta, beta_vs = [], []
         for d in range(3):
-            per_face = _face_fields(face_sums[d], self.inv_face_volume[d].ravel(), *self.drag_pools[d])
-            shape = self.aperture[d].shape
-            beta.append(per_face[:, 0].reshape(shape))
-            beta_vs.append(per_face[:, 1].reshape(shape))
-            face_solids.append(per_face[:, 2].reshape(shape))
-        return eps_s, v_s, beta, beta_vs, face_solids
+            b, bv = _face_fields(face_sums[d], self.inv_face_volume[d].ravel(), *self.drag_pools[d])
+            beta.append(b.reshape(self.aperture[d].shape))
+            beta_vs.append(bv.reshape(self.aperture[d].shape))
+        return eps_s, v_s, beta, beta_vs
 
     def _clear_sums(self):
         for sums in (self._sums[0], *self._sums[1]):
@@ -661,33 +656,33 @@ def _drag_pool(group_of, face_volume, d, periodic):
 
 @njit(cache=True, error_model="numpy")
 def _face_fields(face_sums, inv_face_volume, faces, shares, group_id, fraction, keep, pooled, slot):
-    """(β, β v_s, ε_s) = A'_c / V_f per face (faces, 3), from one axis's (faces, 3) sums
-    A = (Σ w β̃ V_p, Σ w β̃ V_p v_d, Σ w V_p) with each merged group's half faces pooled (`_drag_pool`).
+    """β = A'_0 / V_f and β v_s = A'_1 / V_f per face, from one axis's (faces, 2) sums
+    A = (Σ w β̃ V_p, Σ w β̃ V_p v_d) with each merged group's half faces pooled (`_drag_pool`).
 
     The group's amount P_g = Σ s A_f over its half faces is handed back in proportion to their
-    control volumes, A'_f = keep_f A_f + Σ_halves s V_f P_g / Q_g: β and the face ε_s are uniform
-    over a group, as the cells' ε_s is, and Σ_f A'_f = Σ_f A_f (the gas still gets all the drag
-    the parcels feel)."""
-    n, columns = face_sums.shape
-    total = np.zeros((group_id.max() + 1 if faces.size else 0, columns))
+    control volumes, A'_f = keep_f A_f + Σ_halves s V_f P_g / Q_g: β is uniform over a group, as
+    ε_s is, and Σ_f A'_f = Σ_f A_f (the gas still gets all the drag the parcels feel)."""
+    n = face_sums.shape[0]
+    total = np.zeros((group_id.max() + 1 if faces.size else 0, 2))
     for q in range(faces.size):
-        for c in range(columns):
+        for c in range(2):
             total[group_id[q], c] += shares[q] * face_sums[faces[q], c]
-    handed = np.zeros((pooled.size, columns))  # per pooled face, what its half faces get back
+    handed = np.zeros((pooled.size, 2))  # per pooled face, what its half faces get back
     for q in range(faces.size):
-        for c in range(columns):
+        for c in range(2):
             handed[slot[q], c] += fraction[q] * total[group_id[q], c]
     # the faces as if nothing were handed (+ 0.0: the pooled faces' sum, bit for bit), then the pooled
     # ones again (no zeroed arrays over all faces)
-    out = np.empty((n, columns))
+    beta = np.empty(n)
+    beta_vs = np.empty(n)
     for f in range(n):
-        for c in range(columns):
-            out[f, c] = (face_sums[f, c] * keep[f] + 0.0) * inv_face_volume[f]
+        beta[f] = (face_sums[f, 0] * keep[f] + 0.0) * inv_face_volume[f]
+        beta_vs[f] = (face_sums[f, 1] * keep[f] + 0.0) * inv_face_volume[f]
     for u in range(pooled.size):
         f = pooled[u]
-        for c in range(columns):
-            out[f, c] = (face_sums[f, c] * keep[f] + handed[u, c]) * inv_face_volume[f]
-    return out
+        beta[f] = (face_sums[f, 0] * keep[f] + handed[u, 0]) * inv_face_volume[f]
+        beta_vs[f] = (face_sums[f, 1] * keep[f] + handed[u, 1]) * inv_face_volume[f]
+    return beta, beta_vs
 
 
 @njit(cache=True, error_model="numpy")
@@ -822,53 +817,47 @@ def _parcel_volume(weight, diameter):
 def _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, shape, vp, coef, v, renormalize):
     """A parcel at s whose nodes all count (an interior cell, or ``renormalize``: `counts_all_nodes`),
     with volume vp, coef = β̃ V_p and velocity v (a 3-tuple), to the plain trilinear nodes: cell_sums
-    (cells, 4) get w V_p and w V_p v; per axis d, face_sums[d] (d-faces, 3) get w β̃ V_p, w β̃ V_p v_d
-    and w V_p."""
-    _scatter_plain(cell_sums, s0, s1, s2, -1, shape, vp, v, -1.0, renormalize)
-    _scatter_plain(face_sums[0], s0, s1, s2, 0, shape, coef, (v[0],), vp, renormalize)
-    _scatter_plain(face_sums[1], s0, s1, s2, 1, shape, coef, (v[1],), vp, renormalize)
-    _scatter_plain(face_sums[2], s0, s1, s2, 2, shape, coef, (v[2],), vp, renormalize)
+    (cells, 4) get w V_p and w V_p v; per axis d, face_sums[d] (d-faces, 2) get w β̃ V_p and w β̃ V_p v_d."""
+    _scatter_plain(cell_sums, s0, s1, s2, -1, shape, vp, v, renormalize)
+    _scatter_plain(face_sums[0], s0, s1, s2, 0, shape, coef, (v[0],), renormalize)
+    _scatter_plain(face_sums[1], s0, s1, s2, 1, shape, coef, (v[1],), renormalize)
+    _scatter_plain(face_sums[2], s0, s1, s2, 2, shape, coef, (v[2],), renormalize)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _scatter_listed(cell_sums, face_sums, idx, w, m, vp, coef, v):
     """`_scatter_plain_all` to the nodes a `wall_stencil` listed in idx, w, m."""
-    _scatter_rows(cell_sums, idx, w, 0, m[0], vp, v, -1.0)
-    _scatter_rows(face_sums[0], idx, w, 8, m[1], coef, (v[0],), vp)
-    _scatter_rows(face_sums[1], idx, w, 16, m[2], coef, (v[1],), vp)
-    _scatter_rows(face_sums[2], idx, w, 24, m[3], coef, (v[2],), vp)
+    _scatter_rows(cell_sums, idx, w, 0, m[0], vp, v)
+    _scatter_rows(face_sums[0], idx, w, 8, m[1], coef, (v[0],))
+    _scatter_rows(face_sums[1], idx, w, 16, m[2], coef, (v[1],))
+    _scatter_rows(face_sums[2], idx, w, 24, m[3], coef, (v[2],))
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _add_row(sums, row, w, amount, v, volume):
-    """sums[row] += (t, t v…) with t = w · amount, v the parcel velocity (cell rows) or its component
-    along d (d-face rows), then w · volume in the next column where volume ≥ 0 (d-face rows: V_p;
-    cell rows pass −1, their volume is the amount)."""
+def _add_row(sums, row, t, v):
+    """sums[row] += t · (1, v…): v the parcel velocity (cell rows) or its component along d (d-face rows)."""
     r = np.uint64(row)  # an unsigned index skips numba's negative-index wraparound (rows are never negative)
-    t = w * amount
     sums[r, 0] += t
     for c in range(len(v)):
         sums[r, 1 + c] += t * v[c]
-    if volume >= 0.0:
-        sums[r, 1 + len(v)] += w * volume
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _scatter_plain(sums, s0, s1, s2, lattice, shape, amount, v, volume, renormalize):
-    """`_add_row` at the eight plain trilinear nodes of a lattice around the point s (clamped and
-    renormalized as in `gather_plain`)."""
+def _scatter_plain(sums, s0, s1, s2, lattice, shape, amount, v, renormalize):
+    """`_add_row` of w · amount at the eight plain trilinear nodes of a lattice around the point s
+    (clamped and renormalized as in `gather_plain`)."""
     i0, j0, k0, fx, fy, fz, sy, sz = plain_corner(s0, s1, s2, lattice, shape, renormalize)
     inv_total = 1.0 / trilinear_total(fx, fy, fz) if renormalize else 1.0
     for q in range(8):
         row, wq = trilinear_node(q, i0, j0, k0, fx, fy, fz, sy, sz)
-        _add_row(sums, row, plain_weight(wq, inv_total, renormalize), amount, v, volume)
+        _add_row(sums, row, plain_weight(wq, inv_total, renormalize) * amount, v)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _scatter_rows(sums, idx, w, base, m, amount, v, volume):
-    """`_add_row` at the m listed nodes from slot ``base``."""
+def _scatter_rows(sums, idx, w, base, m, amount, v):
+    """`_add_row` of w_q · amount at the m listed nodes from slot ``base``."""
     for q in range(base, base + m):
-        _add_row(sums, idx[q], w[q], amount, v, volume)
+        _add_row(sums, idx[q], w[q] * amount, v)
 
 
 @njit(cache=True, error_model="numpy")

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .boundary import BoundaryError, SurfaceInflow, SurfaceOutlet, resolve_facets
-from .coupling import FACE_GAS_FRACTIONS, MPPIC
+from .coupling import MPPIC
 from .cutcell import cut_cells, staircase_geometry
 from .gas import GasProperties, GasSolver
 from .geometry import Geometry, empty_geometry
@@ -77,8 +77,6 @@ class Scene:
     ``references`` holds the numbers the scene is judged against (name → value, with their
     sources as strings); they are copied into summary.json.  ``cut_cells`` = "exact" (the cut-cell
     fractions) or "staircase" (a cell is all fluid or all solid by its centre, for comparison).
-    ``face_gas_fraction``: the gas's ε_g on the faces, "cell-mean" (the two cells' mean) or
-    "deposit" (1 − the parcels' face deposit, momentum-consistent with the parcels' −V_p ∇p; `MPPIC`).
     """
 
     name: str
@@ -103,13 +101,10 @@ class Scene:
     seed: int = 0
     description: str = ""
     cut_cells: str = "exact"
-    face_gas_fraction: str = "cell-mean"
 
     def __post_init__(self):
         if self.cut_cells not in ("exact", "staircase"):
             raise ValueError(f"cut_cells must be 'exact' or 'staircase', not {self.cut_cells!r}")
-        if self.face_gas_fraction not in FACE_GAS_FRACTIONS:
-            raise ValueError(f"face_gas_fraction must be one of {FACE_GAS_FRACTIONS}, not {self.face_gas_fraction!r}")
 
     def build(self):
         """(cells, gas solver, MPPIC or None, parcels or None), checking the scene as a user would want."""
@@ -141,8 +136,7 @@ class Scene:
                 raise BoundaryError(f"the parcel inlet on {inlet.face} lies outside the fluid (its box face is closed)")
         if not points_in_fluid(cells, geom, parcels.position).all():
             raise ParcelError("seeded parcels outside the fluid")
-        return cells, gas, MPPIC(gas, phase, parcels, parcel_cfl=self.parcel_cfl, seed=self.seed,
-                                   face_gas_fraction=self.face_gas_fraction), parcels
+        return cells, gas, MPPIC(gas, phase, parcels, parcel_cfl=self.parcel_cfl, seed=self.seed), parcels
 
     def pressure_drop_weights(self, cells) -> tuple[np.ndarray, float]:
         """(w, head): the monitored pressure drop is Σ w p − head [Pa].

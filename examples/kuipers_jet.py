@@ -21,7 +21,7 @@ WIDTH, HEIGHT, DEPTH = 0.57, 1.00, 0.015
 JET = 0.015
 
 
-def build(refine=1, parcels=4560, t_end=3.0, stress="exa-garg", face_gas_fraction="cell-mean"):
+def build(refine=1, parcels=4560, t_end=3.0, stress="exa-garg"):
     jet = cp.Inflow("y-", velocity=10.0, region=((WIDTH / 2 - JET / 2, 0.0), (WIDTH / 2 + JET / 2, DEPTH)))
     return cp.Scene(
         name="kuipers_jet",
@@ -37,7 +37,6 @@ def build(refine=1, parcels=4560, t_end=3.0, stress="exa-garg", face_gas_fractio
                                       stress=cp.StressModel(stress, eps_cp=0.6, e1=0.3, e2=0.5, case_1a=True,
                                                             eps_hold=0.64, restitution=0.0)),
         t_end=t_end, dt_max=1e-3, parcel_cfl=0.2, output_interval=0.05, snapshots=6,
-        face_gas_fraction=face_gas_fraction,
     )
 
 

@@ -18,7 +18,7 @@ EPS_BED = 0.58
 EPS_MAX = 0.64  # above it any parcel moving into denser packing rebounds: without it a cell overfilled at 7.57 s
 
 
-def build(refine=1, parcels=16000, t_end=3.0, stress="garg", face_gas_fraction="cell-mean"):
+def build(refine=1, parcels=16000, t_end=3.0, stress="garg"):
     bed_height = BED_WEIGHT * WIDTH * DEPTH / 9.81 / 2500.0 / (EPS_BED * WIDTH * DEPTH)
     walls = [cp.Wall(face, slip=True) for face in ("x-", "x+", "z-", "z+")]
     return cp.Scene(
@@ -33,7 +33,7 @@ def build(refine=1, parcels=16000, t_end=3.0, stress="garg", face_gas_fraction="
         particles=cp.ParticleSettings(drag_law="gidaspow", restitution_normal=0.3,
                                       stress=cp.StressModel(stress, eps_cp=0.6, e1=0.3, e2=0.5, case_1a=True,
                                                             eps_max=EPS_MAX)),
-        t_end=t_end, face_gas_fraction=face_gas_fraction, dt_max=1e-3, parcel_cfl=0.2, output_interval=0.05,
+        t_end=t_end, dt_max=1e-3, parcel_cfl=0.2, output_interval=0.05,
     )
 
 

@@ -370,7 +370,7 @@ def test_deposit_conserves_volume(name, threshold):
     """12 000 parcels at ε_s ≈ 0.3 in a shell about a cell deep at the wall (cut cells, small cells merged or not):
     Σ_cells ε_s κV is compared with Σ V_p (1e-12 relative), and ε_s is 0 in every covered cell (κ = 0)."""
     geom, cells, parcels = dense_wall_parcels(name, threshold)
-    eps_s, v_s, *_ = ParticlePhase(cells, geom).deposit(parcels)
+    eps_s, v_s, _, _ = ParticlePhase(cells, geom).deposit(parcels)
     total = float((eps_s * cells.fluid_volume).sum())
     assert total == pytest.approx(parcels.volume.sum(), rel=1e-12)
     assert np.all(eps_s[cells.volume_fraction == 0] == 0)
@@ -384,7 +384,7 @@ def test_deposit_conserves_momentum(name, threshold):
     """Same parcels, random velocities (σ = 1 m/s): Σ_cells ε_s κV v_s per component is compared with Σ V_p v_p,
     to 1e-12 of Σ V_p |v_p| (the momentum sum itself nearly cancels)."""
     geom, cells, parcels = dense_wall_parcels(name, threshold)
-    eps_s, v_s, *_ = ParticlePhase(cells, geom).deposit(parcels)
+    eps_s, v_s, _, _ = ParticlePhase(cells, geom).deposit(parcels)
     grid_momentum = ((eps_s * cells.fluid_volume)[..., None] * v_s).reshape(-1, 3).sum(axis=0)
     parcel_momentum = (parcels.volume[:, None] * parcels.velocity).sum(axis=0)
     scale = (parcels.volume[:, None] * np.abs(parcels.velocity)).sum(axis=0)
@@ -394,52 +394,17 @@ def test_deposit_conserves_momentum(name, threshold):
 @pytest.mark.parametrize("name,threshold", CASES)
 def test_deposit_conserves_drag(name, threshold):
     """Same parcels with random drag coefficients β̃_p: per direction d, Σ_faces β_f V_f is compared with
-    Σ_p β̃_p V_p, Σ_faces (β v_s)_f V_f with Σ_p β̃_p V_p v_p,d and Σ_faces ε_s,f V_f with Σ_p V_p (1e-12;
-    V_f the face control volumes): the gas gets back all the drag the parcels feel, and its faces hold
-    all their volume."""
+    Σ_p β̃_p V_p and Σ_faces (β v_s)_f V_f with Σ_p β̃_p V_p v_p,d (1e-12; V_f the face control volumes):
+    the gas gets back all the drag the parcels feel."""
     geom, cells, parcels = dense_wall_parcels(name, threshold)
     parcels.drag[:] = np.random.default_rng(9).uniform(1e3, 1e5, len(parcels))
     phase = ParticlePhase(cells, geom)
-    _, _, beta, beta_vs, face_solids = phase.deposit(parcels)
+    _, _, beta, beta_vs = phase.deposit(parcels)
     coef = parcels.drag * parcels.volume
     for d in range(3):
-        assert float((face_solids[d] * phase.face_volume[d]).sum()) == pytest.approx(parcels.volume.sum(), rel=1e-12)
         assert float((beta[d] * phase.face_volume[d]).sum()) == pytest.approx(coef.sum(), rel=1e-12)
         scale = float((coef * np.abs(parcels.velocity[:, d])).sum())
         assert abs(float((beta_vs[d] * phase.face_volume[d]).sum()) - coef @ parcels.velocity[:, d]) <= 1e-12 * scale
-
-
-def test_parcels_feel_the_solids_share_of_the_faces_pressure_gradient():
-    """Momentum between the phases through ∇p: parcels everywhere in a closed box (against its faces
-    too) and a random pressure field; the force the parcels feel, Σ_p −V_p ∂p/∂x_d at their places
-    (one `advance` with no drag, no stress, no gravity), equals Σ_f −ε_s,f V_f ∂p/∂x_d,f over the
-    d-faces with the deposit's face solids fraction — what the gas, taking ε_g,f = 1 − ε_s,f,
-    leaves of V_f ∂p/∂x_f (1e-12).  With the mean of the cells' ε_s on the faces it does not hold."""
-    grid = cp.Grid((0, 0, 0), (0.06, 0.04, 0.05), (6, 4, 5))
-    cells = cp.cut_cells(grid, cp.empty_geometry())
-    rng = np.random.default_rng(12)
-    parcels = Parcels(rng.uniform(1e-4, (0.06 - 1e-4, 0.04 - 1e-4, 0.05 - 1e-4), (3000, 3)), np.zeros((3000, 3)),
-                      1e-3, 2500.0, 5.0)
-    phase = ParticlePhase(cells, cp.empty_geometry(), ParticleSettings(drag_law="none", stress=NO_STRESS))
-    eps_s, v_s, _, _, face_solids = phase.deposit(parcels)
-    u, _, _, _ = zero_gas(cells)
-    p = rng.uniform(0, 100, grid.shape)
-    dt = 1e-3
-    phase.advance(parcels, dt, u, p, eps_s, v_s, RHO_G, MU_AIR, (0.0, 0.0, 0.0))
-    felt = parcels.mass @ parcels.velocity / dt
-    packs = phase._packs[0]  # per d-face: u_d, ∂p/∂x_d, ...
-    for d in range(3):
-        gradient = packs[d][:, 1].reshape(face_solids[d].shape)
-        share = -float((face_solids[d] * phase.face_volume[d] * gradient).sum())
-        assert felt[d] == pytest.approx(share, rel=1e-12, abs=0)
-        cell_mean = 1.0 - phase_face_mean(cells, 1.0 - eps_s, d)
-        assert abs(-float((cell_mean * phase.face_volume[d] * gradient).sum()) - felt[d]) > 1e-6 * abs(felt[d])
-
-
-def phase_face_mean(cells, eps_g, d):
-    """The gas solver's default face ε_g: the κ-weighted mean of the two cells."""
-    solver = cp.GasSolver(cells, cp.empty_geometry(), cp.GasProperties())
-    return solver._face_eps(eps_g)[d]
 
 
 @pytest.mark.parametrize("name,threshold", CASES)
@@ -450,7 +415,7 @@ def test_advance_deposits_what_a_full_deposit_gives(name, threshold):
     geom, cells, parcels = dense_wall_parcels(name, threshold)
     phase = ParticlePhase(cells, geom, ParticleSettings(stress=StressModel("garg")))
     u, p, _, _ = zero_gas(cells)
-    eps_s, v_s, *_ = phase.deposit(parcels)
+    eps_s, v_s, _, _ = phase.deposit(parcels)
     phase.advance(parcels, 2e-4, u, p, eps_s, v_s, RHO_G, MU_AIR, (0.0, 0.0, -G))
     extra = Parcels(parcels.position[:50].copy(), -parcels.velocity[:50], parcels.diameter[:50], parcels.density[:50],
                     parcels.weight[:50])
@@ -458,7 +423,7 @@ def test_advance_deposits_what_a_full_deposit_gives(name, threshold):
         setattr(parcels, field, np.concatenate([getattr(parcels, field), getattr(extra, field)]))
     fused = phase.deposit(parcels, appended=50)
     fresh = phase.deposit(parcels)
-    for a, b in zip((fused[0], fused[1], *fused[2], *fused[3], *fused[4]), (fresh[0], fresh[1], *fresh[2], *fresh[3], *fresh[4])):
+    for a, b in zip((fused[0], fused[1], *fused[2], *fused[3]), (fresh[0], fresh[1], *fresh[2], *fresh[3])):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ParcelError, match="none is pending"):
         phase.deposit(parcels, appended=0)
@@ -527,7 +492,7 @@ def test_merged_sliver_cells_get_their_groups_drag():
     parcels = Parcels(pos, np.zeros((4000, 3)), 1e-4, 2500.0, 1.0)
     parcels.drag[:] = rng.uniform(1e3, 1e5, len(parcels))
     phase = ParticlePhase(cells, geom)
-    _, _, beta, *_ = phase.deposit(parcels)
+    _, _, beta, _ = phase.deposit(parcels)
     sliver, beside = beta[1][6, 2:-2, 2:-2], beta[1][5, 2:-2, 2:-2]
     assert beside.min() > 0  # (so the equality below is not 0 = 0)
     np.testing.assert_allclose(sliver, beside, rtol=1e-12)
