@@ -63,7 +63,7 @@ def main(argv=None):
     try:
         status = sim.run(t_end=args.t_end, restart=args.restart)["status"]
     except cp.SimulationError as error:  # a blow-up: the budget of the window it reached
-        status = f"stopped: {error}"
+        status = str(error)
     t, dt, total, push = np.array(log).T
     rows = np.genfromtxt(os.path.join(sim.out_dir, "monitors.csv"), delimiter=",", names=True)
     sel, mon = t >= args.t0, rows["time"] >= args.t0

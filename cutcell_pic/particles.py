@@ -871,8 +871,8 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
     pack_d (faces of axis d, 4): u_d, ∂p/∂x_d, ∂τ/∂x_d and ∂χ/∂x_d (`_pack_faces`);
     pack_c (cells, 4): ε_s and v_s — packed so each node's values share a cache line.
     mode (cells): 1 where Garg's case 1a may act (`ParticlePhase.wall_supported_packs`), 0 where
-    it may not, ``OVERPACKED`` at ε_s ≥ eps_max (case 1a and the rebound along every direction
-    may act), ``STRESS_FREE`` in cells cut by an outlet (no A_coll: the parcels leave).
+    it may not, ``OVERPACKED`` at ε_s ≥ eps_max (the rebound along every direction, which
+    includes case 1a's), ``STRESS_FREE`` in cells cut by an outlet (no A_coll: the parcels leave).
     clearance (cells): the `wall_clearance` levels (`meets_no_wall` skips the wall tests).
     walls: (triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t) of `wall_step`.
     """
@@ -961,6 +961,4 @@ def _new_velocity(v, u, dp, grads, vs, g, dt, rho_p, rate, stress_params, scale,
     v_tilde = (v + dt * (g - dp / rho_p) + rate * u) / (1.0 + rate)
     if mode == STRESS_FREE:
         return v_tilde
-    overpacked = mode == OVERPACKED
-    return corrected_component(stress_params, v_tilde, vs, grads[0], grads[1], g, scale, mode == 1 or overpacked,
-                               overpacked)
+    return corrected_component(stress_params, v_tilde, vs, grads[0], grads[1], g, scale, mode == 1, mode == OVERPACKED)

@@ -26,8 +26,8 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
     pack the gas presses together (or one whose hold flickers with parcel noise) fills on.  The
     uniformly fluidized bed on the seed's grid ran 7.57 s with Garg's model and then overfilled a
     cell four rows above the floor to ε_s > 1 (its neighbour above was a void, its pack's hold
-    came and went from step to step); with eps_max = 0.64 the run reached 10 s, its fullest cell at
-    most 0.81 (restarted from the 7.2 s checkpoint: through 7.57 s, peak 0.90, back to 0.71; README).
+    came and went between steps); with eps_max = 0.64 the run reached 10 s, its fullest cell at
+    most 0.81 after 1.5 s (0.85 in the first 0.25 s, as without it; restarted from the 7.2 s checkpoint: through 7.57 s, peak 0.90, back to 0.71; README).
 
     Garg's corrections are not momentum-conserving: a rebound pushes the parcel without pushing
     the pack back, and case 1a takes the pack to be at rest, held by a wall.  That is right for a
@@ -154,7 +154,8 @@ def corrected_component(params, u, big_u, grad_tau, grad_chi, gravity, scale, re
 
     u = Ṽ_d, big_u = v_s,d, grad_tau = ∂τ/∂x_d, grad_chi = ∂χ/∂x_d and gravity = g_d at the parcel;
     ``scale`` from `stress_scale`; ``rebound_here``: Garg's case 1a may act in the parcel's cell;
-    ``overpacked``: the cell is at ε_s ≥ eps_max (a parcel moving into denser packing rebounds).
+    ``overpacked``: the cell is at ε_s ≥ eps_max (a parcel moving into denser packing rebounds:
+    that includes every parcel case 1a would rebound, u·g > 0 and D·g < 0 giving u·D < 0).
     exa-garg: the mfix-exa push, then Garg's rules on its result.
     """
     model = int(params[0])
