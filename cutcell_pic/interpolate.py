@@ -1,7 +1,8 @@
 """Trilinear weights between parcels and the grid's staggered lattices, that never reach through walls.
 
-A point sees the 2×2×2 nodes of a lattice around it: cell centres (ε_g, v_s, ε_s) or the d-faces
-(velocity component d, ∂p/∂x_d, ∇τ_d).  A node counts only when it holds fluid (κ > 0 for a
+A point sees the 2×2×2 nodes of a lattice around it: cell centres (ε_s, v_s, and ∇p as the mean of
+each cell's face gradients, so that the parcels' pressure force is the gas's reaction) or the
+d-faces (velocity component d, ∂τ/∂x_d, ∂χ/∂x_d).  A node counts only when it holds fluid (κ > 0 for a
 cell, open area > 0 for a face) and its cell — for a face, one of its two cells — is reachable
 from the point's own cell through open faces inside the 3×3×3 block around it (`reach_masks`);
 `node_masks` holds both tests as one bit per node and cell, precomputed once.  The weights of the nodes that count are renormalized to sum to one,

@@ -295,8 +295,9 @@ class ParticlePhase:
         self._sums = (np.zeros((nx * ny * nz, 4)), (np.zeros(((nx + 1) * ny * nz, 2)), np.zeros((nx * (ny + 1) * nz, 2)),
                                                     np.zeros((nx * ny * (nz + 1), 2))))
         self._advanced = False  # the sums hold the parcels the last advance moved
-        # what `advance` reads per node: u_d, ∂p/∂x_d, the stress gradient per d-face; ε_s, v_s per cell
-        self._packs = ([np.empty((a.size, 4)) for a in self.aperture], np.empty((nx * ny * nz, 4)))
+        # what `advance` reads per node: u_d and the stress gradients per d-face; ε_s, v_s and ∇p per cell
+        self._packs = ([np.empty((a.size, 4)) for a in self.aperture], np.empty((nx * ny * nz, 4)),
+                       np.empty((nx * ny * nz, 4)))
         self.box_kind = np.full((3, 2), BOX_WALL, dtype=np.int64)
         names = {"wall": BOX_WALL, "open": BOX_OPEN, "periodic": BOX_PERIODIC}
         for face, kind in settings.box_faces.items():
@@ -453,18 +454,19 @@ class ParticlePhase:
             mode = np.where(eps_s >= stress.eps_max, np.int8(OVERPACKED), mode)
         if self.has_outlet_cells:
             mode = np.where(self.outlet_cell, np.int8(STRESS_FREE), mode)
-        packs, pack_c = self._packs
+        packs, pack_c, pack_g = self._packs
         for d in range(3):
             _pack_faces(packs[d], u_gas[d], p_gas, tau, chi, self.aperture[d], d, float(self.h[d]),
                         self.box_kind[d, 0] == BOX_PERIODIC)
         _pack_cells(pack_c, eps_s, v_s)
+        _pack_cell_gradient(pack_g, packs[0], packs[1], packs[2], *self.aperture)
         walls = (self.geom.triangles, self.geom.normals, self.outlet_facet, self.cells.facet_ptr,
                  self.cells.facet_index, self.hi, self.h, self.box_kind, float(self.settings.restitution_normal),
                  float(self.settings.restitution_tangential))
         self._clear_sums()
         n_left = _advance(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.density,
                           parcels.drag, parcels.status, float(dt), self.lo, self.inv_h, self.shape, self.kappa,
-                          self.nodes, self.interior, self.clearance, packs[0], packs[1], packs[2], pack_c,
+                          self.nodes, self.interior, self.clearance, packs[0], packs[1], packs[2], pack_c, pack_g,
                           self.drag_id, float(rho_g), float(mu_g), np.asarray(gravity, dtype=float),
                           stress.parameters(), mode, walls, *self._sums)
         self._advanced = True
@@ -567,7 +569,8 @@ def _merged_groups(target):
 @njit(cache=True, error_model="numpy")
 def _pack_faces(out, u_d, p, tau, chi, aperture, d, h, periodic):
     """Fill ``out`` (faces, 4) with u_d, ∂p/∂x_d, ∂τ/∂x_d and ∂χ/∂x_d on the d-faces (the stress
-    fields of `StressModel.cell_fields`; a node's row fills 32 bytes).
+    fields of `StressModel.cell_fields`; a node's row fills 32 bytes; the parcels read ∂p/∂x_d from
+    cells, `_pack_cell_gradient`, which takes it from here).
 
     Gradients are (f_R − f_L)/h on open interior faces.  On the box faces the pressure gradient
     is the one of the next interior face (a parcel at a wall still feels the hydrostatic
@@ -609,6 +612,39 @@ def _pack_faces(out, u_d, p, tau, chi, aperture, d, h, periodic):
                 out[m, 2] = grad_tau
                 out[m, 3] = grad_chi
                 m += 1
+
+
+@njit(cache=True, error_model="numpy")
+def _pack_cell_gradient(out, pack_x, pack_y, pack_z, ax, ay, az):
+    """Fill ``out`` (cells, 4; the last column zero) with the cell-centred ∇p the parcels read: per
+    axis G_c = ½ (g_lo + g_hi), the mean of ∂p/∂x_d over the cell's open d-faces (column 1 of the
+    face packs; one face where the other is closed).
+
+    Why cells and not the face lattice: the gas's d-face momentum takes −ε_g,f g_f V_f with ε_g,f the
+    κ-weighted mean of its two cells (`GasSolver._face_eps`) and V_f = ½ (κ_L + κ_R) V, so the solids'
+    share of g_f is ½ (D_L + D_R), D the cells' deposited solids volume.  Parcels that read G_c with
+    the cell weights they deposit with feel Σ_c D_c G_c = Σ_f ½ (D_L + D_R) g_f: that same force, face
+    by face, wherever both faces of a cell are open.  Read on the face lattice they felt Σ_f D_f g_f
+    with the faces' own deposit D_f, which alternated face to face in a packed bed: 0.646 W against
+    the gas's 0.501 W in the uniform bed at 10 s, the 13 % the stress budget booked to the floor
+    (with G_c the floor's share is −0.002 over 1.5–3 s, −0.006 at 10 s; README).  Exact for
+    linear p where the faces are open."""
+    nx, ny, nz = ax.shape[0] - 1, ax.shape[1], ax.shape[2]
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                c = (i * ny + j) * nz + k
+                fx, fy, fz = c, c + i * nz, c + i * ny + j  # the cell's low faces
+                out[c, 0] = _open_mean(pack_x[fx, 1], pack_x[fx + ny * nz, 1], ax[i, j, k], ax[i + 1, j, k])
+                out[c, 1] = _open_mean(pack_y[fy, 1], pack_y[fy + nz, 1], ay[i, j, k], ay[i, j + 1, k])
+                out[c, 2] = _open_mean(pack_z[fz, 1], pack_z[fz + 1, 1], az[i, j, k], az[i, j, k + 1])
+                out[c, 3] = 0.0
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _open_mean(g_lo, g_hi, a_lo, a_hi):
+    """Mean of a cell's two face gradients over its open faces (a closed face's gradient is 0)."""
+    return (g_lo + g_hi) * (0.5 if a_lo > 0.0 and a_hi > 0.0 else 1.0)
 
 
 @njit(cache=True, error_model="numpy")
@@ -862,14 +898,15 @@ def _scatter_rows(sums, idx, w, base, m, amount, v):
 
 @njit(cache=True, error_model="numpy")
 def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo, inv_h, shape, kappa, nodes,
-             interior, clearance, pack_x, pack_y, pack_z, pack_c, drag_id, rho_g, mu_g, gravity, stress_params,
+             interior, clearance, pack_x, pack_y, pack_z, pack_c, pack_g, drag_id, rho_g, mu_g, gravity, stress_params,
              mode, walls, cell_sums, face_sums):
     """Drag and body force (implicit), A_coll, the move and the walls, for every active parcel, each
     parcel that stays then added to the sums at its new position, as `_deposit` adds it; returns
     the number of parcels that left.
 
-    pack_d (faces of axis d, 4): u_d, ∂p/∂x_d, ∂τ/∂x_d and ∂χ/∂x_d (`_pack_faces`);
-    pack_c (cells, 4): ε_s and v_s — packed so each node's values share a cache line.
+    pack_d (faces of axis d, 4): u_d, ∂p/∂x_d (not read), ∂τ/∂x_d and ∂χ/∂x_d (`_pack_faces`);
+    pack_c (cells, 4): ε_s and v_s; pack_g (cells, 4): ∇p (`_pack_cell_gradient`) — packed so each
+    node's values share a cache line.
     mode (cells): 1 where Garg's case 1a may act (`ParticlePhase.wall_supported_packs`), 0 where
     it may not, ``OVERPACKED`` at ε_s ≥ eps_max (the rebound along every direction, which
     includes case 1a's), ``STRESS_FREE`` in cells cut by an outlet (no A_coll: the parcels leave).
@@ -892,13 +929,17 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
         s0, s1, s2, ci, cj, ck = grid_coordinates(start[0], start[1], start[2], lo, inv_h, dims)
         if interior[ci, cj, ck]:  # three branches as in `_deposit`
             gathered = _gather_plain_all(pack_c, pack_x, pack_y, pack_z, s0, s1, s2, dims, False)
+            grad_p = gather_plain(pack_g, s0, s1, s2, -1, dims, False)
         elif counts_all_nodes(s0, s1, s2, ci, cj, ck, dims, nodes):
             gathered = _gather_plain_all(pack_c, pack_x, pack_y, pack_z, s0, s1, s2, dims, True)
+            grad_p = gather_plain(pack_g, s0, s1, s2, -1, dims, True)
         else:
             wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
             gathered = (gather_rows(pack_c, idx, w, 0, m[0]), gather_rows(pack_x, idx, w, 8, m[1]),
                         gather_rows(pack_y, idx, w, 16, m[2]), gather_rows(pack_z, idx, w, 24, m[3]))
-        (es, vs0, vs1, vs2), (ux, dpx, tx, cx), (uy, dpy, ty, cy), (uz, dpz, tz, cz) = gathered
+            grad_p = gather_rows(pack_g, idx, w, 0, m[0])
+        (es, vs0, vs1, vs2), (ux, _, tx, cx), (uy, _, ty, cy), (uz, _, tz, cz) = gathered
+        dpx, dpy, dpz = grad_p[0], grad_p[1], grad_p[2]
         slip = np.sqrt((ux - velocity[n, 0]) ** 2 + (uy - velocity[n, 1]) ** 2 + (uz - velocity[n, 2]) ** 2)
         beta = drag_per_volume(drag_id, 1.0 - es, slip, diameter[n], rho_g, mu_g)
         drag[n] = beta

@@ -746,8 +746,9 @@ def test_uniform_pressure_gradient_next_to_box_walls():
 
 def test_periodic_pressure_gradient_across_the_wrap():
     """Periodic z, p = A sin(2πz/L) on 8 cells, no drag, no gravity: one step from rest, Δv_z of parcels near the
-    wrap plane and mid-box is compared (1e-12) with −Δt/ρ_p times the linear interpolation of the periodic face
-    differences (p_k − p_{k−1})/h, the wrap face taking (p_0 − p_{n−1})/h."""
+    wrap plane and mid-box is compared (1e-12) with −Δt/ρ_p times the linear interpolation between cell centres
+    of the cells' mean face difference, ½ (g_k + g_{k+1}) with g_k = (p_k − p_{k−1})/h and the wrap face
+    taking (p_0 − p_{n−1})/h."""
     grid = cp.Grid((0, 0, 0), (0.04, 0.04, 0.08), (4, 4, 8))
     geom = cp.empty_geometry()
     cells = cp.cut_cells(grid, geom)
@@ -758,14 +759,47 @@ def test_periodic_pressure_gradient_across_the_wrap():
     pz = p[0, 0, :]
     wrap = (pz[0] - pz[-1]) / h
     face_grad = np.r_[wrap, np.diff(pz) / h, wrap]  # z-faces 0 … n
+    cell_grad = 0.5 * (face_grad[:-1] + face_grad[1:])
     z = np.array([0.0005, 0.0025, 0.04, 0.0775, 0.0795])
     parcels = Parcels(np.c_[np.full(5, 0.02), np.full(5, 0.02), z], np.zeros((5, 3)), 1e-4, rho_p, 1.0)
     u, _, eps_s, v_s = zero_gas(cells)
     phase.advance(parcels, dt, u, p, eps_s, v_s, RHO_G, MU_AIR, (0.0, 0.0, 0.0))
-    k = np.floor(z / h).astype(int)
-    f = z / h - k
-    expected = -dt / rho_p * ((1 - f) * face_grad[k] + f * face_grad[k + 1])
+    s = z / h - 0.5  # cell-centre units, wrapped
+    k = np.floor(s).astype(int)
+    f = s - k
+    expected = -dt / rho_p * ((1 - f) * cell_grad[k % 8] + f * cell_grad[(k + 1) % 8])
     np.testing.assert_allclose(parcels.velocity[:, 2], expected, rtol=1e-12, atol=0)
+
+
+def test_pressure_force_on_the_parcels_is_the_gas_s_reaction_face_by_face():
+    """The gas's momentum on a d-face takes −ε_g,f ∂p/∂x_d V_f with ε_g,f the κ-weighted mean of its two
+    cells (`GasSolver._face_eps`), so Δp carries Σ_f (1 − ε_g,f) ∂p/∂x_d V_f of solids; the parcels must feel
+    that same force, Σ_p V_p ∇p(x_p).  In a box periodic on every axis (no box faces), 3000 parcels at random
+    points with random weights and a random pressure field: one step from rest, no drag, no gravity, no
+    stress, Σ_p m_p Δv_p / Δt = −Σ_f ε_s,f g_f V_f per axis to 1e-12 relative.  (Read on the face lattice, ∇p
+    weighs each face with the parcels' face deposit instead: x took −1.0e-5 N against the gas's −4.0e-6 N.)"""
+    grid = cp.Grid((0, 0, 0), (0.04, 0.06, 0.05), (4, 6, 5))
+    geom = cp.empty_geometry()
+    cells = cp.cut_cells(grid, geom)
+    periodic = ("x", "y", "z")
+    phase = ParticlePhase(cells, geom, ParticleSettings(drag_law="none", stress=NO_STRESS), periodic=periodic)
+    gas = cp.GasSolver(cells, geom, cp.GasProperties(density=RHO_G, viscosity=MU_AIR), gravity=(0, 0, 0),
+                       periodic=periodic)
+    rng = np.random.default_rng(11)
+    n = 3000
+    parcels = Parcels(rng.uniform(grid.lo, grid.hi, (n, 3)), np.zeros((n, 3)), 5e-4, 1000.0, rng.uniform(1, 3, n))
+    p = rng.normal(0.0, 50.0, grid.shape)
+    eps_s = phase.deposit(parcels)[0]
+    u, _, _, v_s = zero_gas(cells)
+    dt = 1e-3
+    phase.advance(parcels, dt, u, p, eps_s, v_s, RHO_G, MU_AIR, (0.0, 0.0, 0.0))
+    parcel_side = parcels.mass @ parcels.velocity / dt
+    eps_face = gas._face_eps(1.0 - eps_s)
+    for d in range(3):
+        face_grad = (p - np.roll(p, 1, axis=d)) / grid.spacing[d]
+        face_grad = np.concatenate([face_grad, np.take(face_grad, [0], axis=d)], axis=d)  # face n is face 0
+        gas_side = -np.sum((1.0 - eps_face[d]) * face_grad * cells.face_volume(d))
+        assert parcel_side[d] == pytest.approx(gas_side, rel=1e-12), d
 
 
 # ---------------------------------------------------------------------------------------------

@@ -19,10 +19,11 @@ from cutcell_pic.cli import load_scene
 EXAMPLES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "examples")
 
 
-def run_scene(name, out, t_end, **options):
-    """Run examples/NAME.py (built with ``options``) to ``t_end`` with one output at the end."""
+def run_scene(name, out, t_end, seed=None, **options):
+    """Run examples/NAME.py (built with ``options``; its own seed unless ``seed``) to ``t_end`` with
+    one output at the end."""
     scene = load_scene(os.path.join(EXAMPLES, f"{name}.py"), options)
-    scene = dataclasses.replace(scene, output_interval=t_end, snapshots=1)
+    scene = dataclasses.replace(scene, output_interval=t_end, snapshots=1, seed=scene.seed if seed is None else seed)
     sim = cp.Simulation(scene, str(out), progress=False)
     seeded = float(sim.parcels.mass.sum())
     summary = sim.run(t_end=t_end)
@@ -38,19 +39,6 @@ def window_mean(rows, t0):
     """Time-weighted mean pressure drop over t ≥ t0."""
     sel = rows["time"] >= t0
     return float(np.average(rows["pressure_drop"][sel], weights=rows["dt"][sel]))
-
-
-def test_kuipers_jet_carries_its_weight(tmp_path):
-    """The seed's spouted bed, full size and length (31 × 60 cells, 4,560 parcels, 3 s; ~35 s): the
-    time-averaged pressure drop over 1.5–3 s is within 5 % of the bed weight per area, the issue's
-    bound (seed 0: 0.988; over ten seeds, README, mean 1.004 and sd 0.050, so one run may miss it:
-    a miss here asks for the ensemble, not a wider bound); summary.json records the stress model."""
-    _, summary, rows = run_scene("kuipers_jet", tmp_path, 3.0)
-    assert summary["status"] == "completed"
-    ratio = window_mean(rows, 1.5) / summary["bed_weight_per_area"]
-    assert abs(ratio - 1) < 0.05, f"pressure drop / bed weight {ratio:.3f}"
-    assert summary["solids"]["stress"] == {**summary["solids"]["stress"], "name": "exa-garg", "restitution": 0.0,
-                                           "eps_hold": 0.64}
 
 
 def test_rotated_bed_carries_the_aligned_beds_pressure_drop(tmp_path):

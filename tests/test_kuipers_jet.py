@@ -1,0 +1,26 @@
+"""The seed's spouted bed (the Kuipers jet), full size and length: 31 × 60 cells, 4,560 parcels, 3 s.
+
+A file of its own so that pytest-xdist (``--dist loadfile``) runs it beside the other scenes.
+"""
+
+import numpy as np
+
+from test_scenes import run_scene, window_mean
+
+SEEDS = (0, 1, 2)
+
+
+def test_kuipers_jet_carries_its_weight(tmp_path):
+    """Three seeds (~40 s each): every run completes 3 s, and the pressure drop time-averaged over
+    1.5–3 s and over the seeds is within 5 % of the bed weight per area, the issue's bound.  One run
+    scatters by sd 0.048 about the mean (16 runs, README: 0.94–1.08, mean 1.003; seeds 0–2 here
+    1.057 / 1.084 / 0.986), so a single seed would test the draw more than the model; summary.json records the stress model."""
+    ratios = []
+    for seed in SEEDS:
+        _, summary, rows = run_scene("kuipers_jet", tmp_path / f"seed{seed}", 3.0, seed=seed)
+        assert summary["status"] == "completed"
+        ratios.append(window_mean(rows, 1.5) / summary["bed_weight_per_area"])
+        assert summary["solids"]["stress"] == {**summary["solids"]["stress"], "name": "exa-garg",
+                                               "restitution": 0.0, "eps_hold": 0.64}
+    mean = float(np.mean(ratios))
+    assert abs(mean - 1) < 0.05, f"pressure drop / bed weight {mean:.3f} (seeds {SEEDS}: {np.round(ratios, 3)})"
