@@ -7,7 +7,8 @@
 One drag, two sides: the gas feels β_f (v_s,f − u_f) with β_f = Σ_p w_pf β̃_p V_p / V_f from the same
 face weights w_pf the parcels use to read u_g.  One pressure force, two sides: the parcels read ∇p
 at cell centres, ½ (g_lo + g_hi) per axis, with the cell weights they deposit ε_s with, so Σ_p V_p ∇p
-equals the solids' share Σ_f (1 − ε_g,f) g_f V_f of the gas's faces (`_pack_cell_gradient`).
+equals the solids' share Σ_f (1 − ε_g,f) g_f V_f of the gas's faces on the interior faces (not next to
+box faces, closed faces or merged small cells: `_pack_cell_gradient`).
 """
 
 from __future__ import annotations

@@ -624,11 +624,15 @@ def _pack_cell_gradient(out, pack_x, pack_y, pack_z, ax, ay, az):
     κ-weighted mean of its two cells (`GasSolver._face_eps`) and V_f = ½ (κ_L + κ_R) V, so the solids'
     share of g_f is ½ (D_L + D_R), D the cells' deposited solids volume.  Parcels that read G_c with
     the cell weights they deposit with feel Σ_c D_c G_c = Σ_f ½ (D_L + D_R) g_f: that same force, face
-    by face, wherever both faces of a cell are open.  Read on the face lattice they felt Σ_f D_f g_f
+    by face, on the interior faces.  Not in cells next to a non-periodic box face (it borrows the
+    next face's gradient, `_pack_faces`, and carries no gas momentum: the parcels there feel D g_1
+    where the gas holds ½ D g_1, as the monitored Δp carries p out to the box face with g_1) or a
+    closed face, nor in merged small cells or cells whose overfill was spread to their neighbours
+    (there ε_s is not the cell's own deposit).  Read on the face lattice the parcels felt Σ_f D_f g_f
     with the faces' own deposit D_f, which alternated face to face in a packed bed: 0.646 W against
-    the gas's 0.501 W in the uniform bed at 10 s, the 13 % the stress budget booked to the floor
-    (with G_c the floor's share is −0.002 over 1.5–3 s, −0.006 at 10 s; README).  Exact for
-    linear p where the faces are open."""
+    the gas's 0.501 W in the uniform bed at 10 s, a gap of 0.145 W against the 0.136 the stress
+    budget booked to the floor over 10–10.4 s (with G_c the floor's share is −0.002 over 1.5–3 s,
+    −0.006 at 10 s; README).  Exact for linear p where the faces are open."""
     nx, ny, nz = ax.shape[0] - 1, ax.shape[1], ax.shape[2]
     for i in range(nx):
         for j in range(ny):
