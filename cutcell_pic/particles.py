@@ -296,8 +296,9 @@ class ParticlePhase:
                                                     np.zeros((nx * ny * (nz + 1), 2))))
         self._advanced = False  # the sums hold the parcels the last advance moved
         # what `advance` reads per node: u_d and the stress gradients per d-face; ε_s, v_s and ∇p per cell
+        # (the ∇p pack's fourth column stays zero: it only pads a row to 32 bytes)
         self._packs = ([np.empty((a.size, 4)) for a in self.aperture], np.empty((nx * ny * nz, 4)),
-                       np.empty((nx * ny * nz, 4)))
+                       np.zeros((nx * ny * nz, 4)))
         self.box_kind = np.full((3, 2), BOX_WALL, dtype=np.int64)
         names = {"wall": BOX_WALL, "open": BOX_OPEN, "periodic": BOX_PERIODIC}
         for face, kind in settings.box_faces.items():
@@ -616,9 +617,9 @@ def _pack_faces(out, u_d, p, tau, chi, aperture, d, h, periodic):
 
 @njit(cache=True, error_model="numpy")
 def _pack_cell_gradient(out, pack_x, pack_y, pack_z, ax, ay, az):
-    """Fill ``out`` (cells, 4; the last column zero) with the cell-centred ∇p the parcels read: per
-    axis G_c = ½ (g_lo + g_hi), the mean of ∂p/∂x_d over the cell's open d-faces (column 1 of the
-    face packs; one face where the other is closed).
+    """Fill columns 0–2 of ``out`` (cells, 4; the fourth, zero, pads the row) with the cell-centred ∇p
+    the parcels read: per axis G_c = ½ (g_lo + g_hi), the mean of ∂p/∂x_d over the cell's open
+    d-faces (column 1 of the face packs; one face where the other is closed).
 
     Why cells and not the face lattice: the gas's d-face momentum takes −ε_g,f g_f V_f with ε_g,f the
     κ-weighted mean of its two cells (`GasSolver._face_eps`) and V_f = ½ (κ_L + κ_R) V, so the solids'
@@ -642,7 +643,6 @@ def _pack_cell_gradient(out, pack_x, pack_y, pack_z, ax, ay, az):
                 out[c, 0] = _open_mean(pack_x[fx, 1], pack_x[fx + ny * nz, 1], ax[i, j, k], ax[i + 1, j, k])
                 out[c, 1] = _open_mean(pack_y[fy, 1], pack_y[fy + nz, 1], ay[i, j, k], ay[i, j + 1, k])
                 out[c, 2] = _open_mean(pack_z[fz, 1], pack_z[fz + 1, 1], az[i, j, k], az[i, j, k + 1])
-                out[c, 3] = 0.0
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -932,18 +932,15 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
         start = (position[n, 0], position[n, 1], position[n, 2])
         s0, s1, s2, ci, cj, ck = grid_coordinates(start[0], start[1], start[2], lo, inv_h, dims)
         if interior[ci, cj, ck]:  # three branches as in `_deposit`
-            gathered = _gather_plain_all(pack_c, pack_x, pack_y, pack_z, s0, s1, s2, dims, False)
-            grad_p = gather_plain(pack_g, s0, s1, s2, -1, dims, False)
+            gathered = _gather_plain_all(pack_c, pack_g, pack_x, pack_y, pack_z, s0, s1, s2, dims, False)
         elif counts_all_nodes(s0, s1, s2, ci, cj, ck, dims, nodes):
-            gathered = _gather_plain_all(pack_c, pack_x, pack_y, pack_z, s0, s1, s2, dims, True)
-            grad_p = gather_plain(pack_g, s0, s1, s2, -1, dims, True)
+            gathered = _gather_plain_all(pack_c, pack_g, pack_x, pack_y, pack_z, s0, s1, s2, dims, True)
         else:
             wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
-            gathered = (gather_rows(pack_c, idx, w, 0, m[0]), gather_rows(pack_x, idx, w, 8, m[1]),
-                        gather_rows(pack_y, idx, w, 16, m[2]), gather_rows(pack_z, idx, w, 24, m[3]))
-            grad_p = gather_rows(pack_g, idx, w, 0, m[0])
-        (es, vs0, vs1, vs2), (ux, _, tx, cx), (uy, _, ty, cy), (uz, _, tz, cz) = gathered
-        dpx, dpy, dpz = grad_p[0], grad_p[1], grad_p[2]
+            gathered = (gather_rows(pack_c, idx, w, 0, m[0]), gather_rows(pack_g, idx, w, 0, m[0]),
+                        gather_rows(pack_x, idx, w, 8, m[1]), gather_rows(pack_y, idx, w, 16, m[2]),
+                        gather_rows(pack_z, idx, w, 24, m[3]))
+        (es, vs0, vs1, vs2), (dpx, dpy, dpz, _), (ux, _, tx, cx), (uy, _, ty, cy), (uz, _, tz, cz) = gathered
         slip = np.sqrt((ux - velocity[n, 0]) ** 2 + (uy - velocity[n, 1]) ** 2 + (uz - velocity[n, 2]) ** 2)
         beta = drag_per_volume(drag_id, 1.0 - es, slip, diameter[n], rho_g, mu_g)
         drag[n] = beta
@@ -990,9 +987,10 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _gather_plain_all(pack_c, pack_x, pack_y, pack_z, s0, s1, s2, shape, renormalize):
-    """`gather_plain` of the cell pack and the three face packs (see `_advance`) at the point s."""
+def _gather_plain_all(pack_c, pack_g, pack_x, pack_y, pack_z, s0, s1, s2, shape, renormalize):
+    """`gather_plain` of the two cell packs and the three face packs (see `_advance`) at the point s."""
     return (gather_plain(pack_c, s0, s1, s2, -1, shape, renormalize),
+            gather_plain(pack_g, s0, s1, s2, -1, shape, renormalize),
             gather_plain(pack_x, s0, s1, s2, 0, shape, renormalize),
             gather_plain(pack_y, s0, s1, s2, 1, shape, renormalize),
             gather_plain(pack_z, s0, s1, s2, 2, shape, renormalize))
