@@ -352,6 +352,7 @@ def throughput_case(n, variant, steps):
         print(f"STEP {k + 1}", flush=True)
         factors = {name: id(f[1]) for name, f in solver._factors.items()}  # new LU objects = refactorised
         factors.update({("amg", name): id(h[0]) for name, h in solver._hierarchies.items() if h})  # rebuilt AMG
+        factors.update({("band", name): id(b[1]) for name, b in solver._bands.items()})  # new banded Cholesky
         refactored = sum(1 for name, i in factors.items() if seen.get(name) != i)
         seen.update(factors)
         records.append(dict(refactored=refactored, wall=time.perf_counter() - t1, cpu=time.process_time() - c0,

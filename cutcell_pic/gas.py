@@ -20,8 +20,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from . import _gas_kernels as K
 from .boundary import (INFLOW, OUTFLOW, WALL_SLIP, BoundaryError, Inflow, PressureOutlet, SurfaceInflow,
@@ -77,10 +79,12 @@ class GasSolver:
     embedded_wall : "no-slip" or "free-slip" for the gas on the geometry's surface; behind
         free-slip walls the faces between small cells move with the face between their merge
         targets (`_small_cell_face_ties`)
-    pressure_solver : "direct" (sparse LU, then CG preconditioned by the last LU while it works),
-        "amg" (CG preconditioned by a smoothed-aggregation multigrid V-cycle, pyamg: O(N) per
-        solve, where LU fill grows as N^{4/3} and its factorization as N^2), or "auto": direct
-        below `AMG_THRESHOLD` pressure unknowns, amg above
+    pressure_solver : "banded" (Cholesky of the band left by a reverse Cuthill–McKee order of the
+        unknowns, LAPACK pbtrf: ~N b² flops for half-bandwidth b, every step, no iteration),
+        "direct" (sparse LU, then CG preconditioned by the last LU while it works), "amg" (CG
+        preconditioned by a smoothed-aggregation multigrid V-cycle, pyamg: O(N) per solve, where
+        LU fill grows as N^{4/3} and its factorization as N^2), or "auto": banded where N b² is at
+        most `BANDED_WORK`, else direct below `AMG_THRESHOLD` pressure unknowns, amg above
     merge_small_cells : solve one pressure per merged small-cell group (see `merge_small_cells`).
         Off by default: the MAC projection divides by no cell volume, so small cells need no
         merging here, and a shared group pressure makes drag-dominated (packed-bed) flow first-order
@@ -90,14 +94,18 @@ class GasSolver:
     # pressure unknowns: at 24^3 cells AMG is 5x faster per MPPIC step than the stale-LU CG, on the
     # 20 x 100 x 4 uniform bed (8000) 16 ms slower (a slab's LU fill stays small); bench_gas.py --part throughput
     AMG_THRESHOLD = 10_000
+    # banded Cholesky up to N b² = 2e8 (~25 ms a factorization): on the uniform bed (N 8000, b 81)
+    # 6.4 ms against sparse LU's 39 ms, on the Kuipers jet (1860, 32) 0.7 against 3.0; the hopper
+    # (11,416, 358: 1.5e9) stays with amg
+    BANDED_WORK = 2e8
 
     def __init__(self, cells: CutCells, geom: Geometry, properties: GasProperties = GasProperties(),
                  gravity=(0.0, 0.0, 0.0), boundaries=(), periodic=(), embedded_wall: str = "no-slip",
                  merge_small_cells: bool = False, pressure_solver: str = "auto"):
         if embedded_wall not in ("no-slip", "free-slip"):
             raise BoundaryError(f"embedded_wall must be 'no-slip' or 'free-slip', not {embedded_wall!r}")
-        if pressure_solver not in ("auto", "direct", "amg"):
-            raise SolverError(f"pressure_solver must be 'auto', 'direct' or 'amg', not {pressure_solver!r}")
+        if pressure_solver not in ("auto", "banded", "direct", "amg"):
+            raise SolverError(f"pressure_solver must be 'auto', 'banded', 'direct' or 'amg', not {pressure_solver!r}")
         self.cells = cells
         self.geom = geom
         self.grid = grid = cells.grid
@@ -123,11 +131,16 @@ class GasSolver:
                           for d in range(3)]
         self._setup_surface(surface_patches)
         self._check_mass_balance_possible()
+        self._band_order, self._band_position, self.band_width = self._setup_band()
         self.pressure_solver = pressure_solver
         if pressure_solver == "auto":
-            self.pressure_solver = "amg" if self.n_unknowns >= self.AMG_THRESHOLD else "direct"
+            if self.n_unknowns * self.band_width ** 2 <= self.BANDED_WORK:
+                self.pressure_solver = "banded"
+            else:
+                self.pressure_solver = "amg" if self.n_unknowns >= self.AMG_THRESHOLD else "direct"
         self._factors = {}
         self._hierarchies = {}
+        self._bands = {}
 
     # ----------------------------------------------------------------------------- setup
     def _velocity_patch(self, patch):
@@ -305,6 +318,28 @@ class GasSolver:
         index[masters] = np.arange(len(masters))
         self.unknown = np.where(target >= 0, index[np.maximum(target, 0)], -1).astype(np.int64)
         self.n_unknowns = len(masters)
+
+    def _setup_band(self):
+        """A reverse Cuthill–McKee order of the pressure unknowns (new → old), its inverse (old →
+        new) and its half-bandwidth, from every pair of face neighbours (periodic wraps included):
+        a superset of the pattern of any pressure matrix, so every one fits the band."""
+        n = self.n_unknowns
+        unknown = self.unknown.reshape(self.grid.shape)
+        pairs = []
+        for d in range(3):
+            lo, hi = np.delete(unknown, -1, axis=d), np.delete(unknown, 0, axis=d)
+            if self.periodic[d]:
+                lo = np.concatenate([lo, np.take(unknown, [-1], axis=d)], axis=d)
+                hi = np.concatenate([hi, np.take(unknown, [0], axis=d)], axis=d)
+            keep = (lo >= 0) & (hi >= 0) & (lo != hi)
+            pairs.append(np.stack([lo[keep], hi[keep]]))
+        pairs = np.concatenate(pairs + [np.stack([np.arange(n), np.arange(n)])], axis=1)
+        pattern = sp.csr_matrix((np.ones(pairs.shape[1]), (pairs[0], pairs[1])), shape=(n, n))
+        order = reverse_cuthill_mckee(pattern + pattern.T, symmetric_mode=True).astype(np.int64)
+        position = np.empty(n, dtype=np.int64)
+        position[order] = np.arange(n)
+        width = int(np.max(np.abs(position[pairs[0]] - position[pairs[1]]))) if n else 0
+        return order, position, width
 
     def _setup_surface(self, patches):
         """Cells touched by inflow / outlet facets: area, and for outlets the distance to the wall piece."""
@@ -614,7 +649,9 @@ class GasSolver:
             rhs[idx] = 0.0
         matrix = sp.csc_matrix((vals, (rows, cols)), shape=(n, n))
         t1 = time.perf_counter()
-        if self.pressure_solver == "amg":
+        if self.pressure_solver == "banded":
+            x = self._solve_banded("pressure", matrix, rhs)
+        elif self.pressure_solver == "amg":
             # converged to 1e-14 of the face fluxes (continuity is judged against them), or to 1e-13 of |rhs|
             flux = np.sqrt(sum(np.sum((self.aperture[d] * self.face_areas[d] * eps_f[d] * u_star[d]) ** 2)
                                for d in range(3)))
@@ -624,6 +661,26 @@ class GasSolver:
         t2 = time.perf_counter()
         dp = np.where(self.unknown >= 0, x[np.maximum(self.unknown, 0)], 0.0)
         return dp, {"assembly_seconds": t1 - t0, "solve_seconds": t2 - t1}
+
+    def _solve_banded(self, name, matrix, rhs):
+        """Solve a symmetric positive definite system by the Cholesky factorization U^T U of its band
+        in the reverse Cuthill–McKee order (`_setup_band`; LAPACK pbtrf / pbtrs through scipy),
+        refactorized whenever the matrix changes: a direct solve, to round-off, that depends on
+        nothing but this matrix.  Falls back to `_solve_spd` where the band is not positive definite."""
+        key = (matrix.indptr.tobytes(), matrix.indices.tobytes(), matrix.data.tobytes())
+        cached = self._bands.get(name)
+        if cached is None or cached[0] != key:
+            band = np.zeros((self.band_width + 1, matrix.shape[0]))
+            if not K.upper_band(matrix.indptr, matrix.indices, matrix.data, self._band_position, band):
+                raise SolverError(f"{name} matrix reaches outside the band of its unknowns' face neighbours")
+            try:
+                cached = (key, sla.cholesky_banded(band, overwrite_ab=True, check_finite=False))
+            except np.linalg.LinAlgError:
+                return self._solve_spd(name, matrix, rhs)
+            self._bands[name] = cached
+        x = np.empty(matrix.shape[0])
+        x[self._band_order] = sla.cho_solve_banded((cached[1], False), rhs[self._band_order], check_finite=False)
+        return x
 
     def _solve_spd(self, name, matrix, rhs):
         """Solve a symmetric positive definite system: conjugate gradients preconditioned by the
@@ -675,6 +732,7 @@ class GasSolver:
         """Forget the cached LU factors and AMG hierarchies (results then do not depend on the history of the run)."""
         self._factors = {}
         self._hierarchies = {}
+        self._bands = {}
 
     def _factor(self, name, matrix):
         """Sparse LU of ``matrix``, reused while the matrix is unchanged (constant ε_g, β and Δt)."""

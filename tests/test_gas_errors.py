@@ -91,7 +91,7 @@ def test_unknown_box_face(obstacle, patch):
 
 def test_unknown_pressure_solver(obstacle):
     geom, cells = obstacle
-    with pytest.raises(cp.SolverError, match=r"pressure_solver must be 'auto', 'direct' or 'amg', not 'gmres'"):
+    with pytest.raises(cp.SolverError, match=r"pressure_solver must be 'auto', 'banded', 'direct' or 'amg', not 'gmres'"):
         cp.GasSolver(cells, geom, PROPS, boundaries=[cp.PressureOutlet("x+", 0.0)], pressure_solver="gmres")
 
 

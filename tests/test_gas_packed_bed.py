@@ -139,19 +139,21 @@ def test_tilted_bed_matches_ergun(tilted_column):
     assert out == pytest.approx(q, rel=1e-10)
 
 
-def test_multigrid_and_direct_pressure_solvers_agree(tilted_column):
-    """The AMG-preconditioned CG (default above `GasSolver.AMG_THRESHOLD` unknowns) and the
-    direct LU solve give the same field: both converge to 1e-13 of |rhs|, so the pressures agree
-    to ~1e-9 of the drop across the column and continuity holds to 1e-10 (checked in `run_bed`)."""
+def test_the_three_pressure_solvers_agree(tilted_column):
+    """The AMG-preconditioned CG (default above `GasSolver.AMG_THRESHOLD` unknowns), the direct
+    LU solve (with its stale-LU CG) and the banded Cholesky give the same field: the iterations
+    converge to 1e-13 of |rhs| and the Cholesky is exact to round-off, so the pressures agree to
+    ~1e-9 of the drop across the column and continuity holds to 1e-10 (checked in `run_bed`)."""
     fields = {}
-    for name in ("direct", "amg"):
+    for name in ("direct", "amg", "banded"):
         solver, state, _ = tilted_bed(tilted_column, 8, merge=False, pressure_solver=name)
         assert solver.pressure_solver == name
         fields[name] = state
     drop = ergun(0.1, 1e-3) * L
-    assert np.max(np.abs(fields["amg"].p - fields["direct"].p)) < 1e-9 * drop
-    for d in range(3):
-        assert np.max(np.abs(fields["amg"].u[d] - fields["direct"].u[d])) < 1e-9 * 0.1
+    for name in ("amg", "banded"):
+        assert np.max(np.abs(fields[name].p - fields["direct"].p)) < 1e-9 * drop
+        for d in range(3):
+            assert np.max(np.abs(fields[name].u[d] - fields["direct"].u[d])) < 1e-9 * 0.1
 
 
 def test_multigrid_runs_repeat_bit_for_bit(tilted_column):
@@ -223,3 +225,21 @@ def test_tied_small_cell_faces_move_as_one_face(tilted_column):
         assert np.array_equal(flat_u[untied], u0.ravel()[untied]) and np.array_equal(flat_a[untied], a0.ravel()[untied])
     no_slip = cp.GasSolver(cells, tilted_column, cp.GasProperties(density=RHO, viscosity=MU), embedded_wall="no-slip")
     assert no_slip.face_ties == [None, None, None]  # a no-slip wall's shear sets a sliver's gas speed
+
+
+@pytest.mark.parametrize("shape, periodic, width, solver", [((31, 60, 1), (), 31, "banded"),
+                                                           ((20, 100, 4), (), 80, "banded"),
+                                                           ((20, 100, 4), ("y",), 160, "direct"),
+                                                           ((24, 24, 24), (), None, "amg")])
+def test_auto_takes_the_banded_cholesky_where_the_band_is_narrow(shape, periodic, width, solver):
+    """The reverse Cuthill–McKee order of a box's unknowns leaves a half-bandwidth of about one
+    cross-section (the smallest, nz·nx, a level set of the breadth-first order; periodic along
+    the long axis, twice that: the ring's two fronts), and "auto" takes the banded Cholesky where N b² ≤
+    `GasSolver.BANDED_WORK`: the Kuipers jet's and the uniform bed's grids; not the bed periodic
+    in y (8,000 · 165² = 2.2e8: the sparse LU below `AMG_THRESHOLD` unknowns) nor a 24³ cube (AMG)."""
+    grid = cp.Grid((0, 0, 0), (1, 1, 1), shape)
+    solver_ = cp.GasSolver(cp.cut_cells(grid, cp.empty_geometry()), cp.empty_geometry(), cp.GasProperties(1.2, 1.8e-5),
+                           boundaries=[cp.PressureOutlet("x+", 0.0)], periodic=periodic)
+    if width is not None:  # a cube's breadth-first levels are diagonal planes: 444 here, not 576
+        assert width <= solver_.band_width <= 1.05 * width + 1  # RCM is a heuristic: 165 for the ring
+    assert solver_.pressure_solver == solver
