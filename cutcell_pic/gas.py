@@ -324,6 +324,8 @@ class GasSolver:
         new) and its half-bandwidth, from every pair of face neighbours (periodic wraps included):
         a superset of the pattern of any pressure matrix, so every one fits the band."""
         n = self.n_unknowns
+        if n == 0:  # no fluid to solve for
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), 0
         unknown = self.unknown.reshape(self.grid.shape)
         pairs = []
         for d in range(3):
@@ -338,7 +340,7 @@ class GasSolver:
         order = reverse_cuthill_mckee(pattern + pattern.T, symmetric_mode=True).astype(np.int64)
         position = np.empty(n, dtype=np.int64)
         position[order] = np.arange(n)
-        width = int(np.max(np.abs(position[pairs[0]] - position[pairs[1]]))) if n else 0
+        width = int(np.max(np.abs(position[pairs[0]] - position[pairs[1]])))
         return order, position, width
 
     def _setup_surface(self, patches):
