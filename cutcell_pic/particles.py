@@ -35,6 +35,7 @@ from .walls import (BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, count_cross
 MIN_SEED_FRACTION = 0.05  # cells with less fluid get no parcel at seeding
 STRESS_FREE = 2  # `_advance` mode of a cell cut by an outlet
 OVERPACKED = 3  # `_advance` mode of a cell at ε_s ≥ eps_max
+SEAT_SLOPE = 1e-9  # least component along g of a wall's unit normal for a pack to rest on it
 
 
 class ParcelError(CutCellPicError, ValueError):
@@ -476,12 +477,17 @@ class ParticlePhase:
     def wall_supported_packs(self, packed: np.ndarray, gravity) -> np.ndarray:
         """Cells in, or next to (26-neighbours), a pack that rests on a wall: a 26-connected group of
         packed cells with a cell against a wall that gravity pushes it on (a box wall on the low
-        side along gravity, or a cut cell whose wall normal has a component along g; an outlet
-        holds nothing up)."""
+        side along gravity, or a cut cell whose wall normal has a component along g above
+        `SEAT_SLOPE`; an outlet holds nothing up)."""
         g = tuple(float(v) for v in gravity)
         seat = self._seats.get(g)
         if seat is None:
-            seat = (self.cells.wall_area > 0) & (self.cells.wall_normal @ np.asarray(g) > 0) & ~self.outlet_cell
+            size = np.linalg.norm(g)
+            down = np.asarray(g) / size if size > 0 else np.zeros(3)
+            # beyond round-off: the cut pieces of a vertical wall turned against the grid carry normals
+            # with g-components of ~1e-17, and as seats they held every pack along the walls of the
+            # rotated bed (257 cells up its four sides), where the aligned bed's walls hold none
+            seat = (self.cells.wall_area > 0) & (self.cells.wall_normal @ down > SEAT_SLOPE) & ~self.outlet_cell
             for d in range(3):
                 side = 0 if g[d] < 0 else 1
                 if g[d] != 0.0 and self.box_kind[d, side] == BOX_WALL:

@@ -7,7 +7,8 @@ round the bed (the 2 cm depth is four cells across at 30°).  Gas enters through
 facets (`SurfaceInflow`) and leaves through its top facets (`SurfaceOutlet`); gas and parcels slip
 on the facets.  The pressure drop is measured as in the aligned bed (the default taps: the lowest
 and highest fluid layers carried out to the bottom and top planes, gas head taken off).  Must carry
-the aligned bed's time-averaged pressure drop within 2 % (3 s: 0.958 against 0.966 × bed weight).
+the aligned bed's time-averaged pressure drop within 2 % (3 s, seeds 0 / 1: 0.996 / 0.993 against
+0.981 / 0.979 × bed weight).
 (Tilting the box in its 10 × 50 plane with gravity instead puts the inlet facets across cells,
 where the gas solver is unstable: see tests/test_scenes.py.)
 

@@ -54,6 +54,23 @@ def test_rotated_bed_carries_the_aligned_beds_pressure_drop(tmp_path):
     assert abs(ratio - 1) < 0.03, f"rotated / aligned pressure drop {ratio:.4f}"
 
 
+def test_the_rotated_beds_side_walls_hold_no_pack(tmp_path):
+    """Garg's case 1a acts in packs that rest on a wall.  The rotated bed's four side walls are
+    vertical, as the aligned bed's box walls are, and hold nothing up: a pack along them, above the
+    floor, is not held (their cut pieces' unit normals have g-components of ~1e-17: counted as
+    seats they held 257 cells up the four sides); joined to a pack on the floor facets, it is."""
+    scene = load_scene(os.path.join(EXAMPLES, "uniform_bed_rotated.py"), {})
+    sim = cp.Simulation(scene, str(tmp_path), progress=False)
+    phase, cells = sim.mppic.particles, sim.cells
+    rows = np.arange(cells.grid.shape[1])[None, :, None]
+    floor = int(np.flatnonzero(cells.volume_fraction.any(axis=(0, 2)))[0])  # the lowest layer with fluid
+    walls = (cells.wall_area > 0) & (rows >= floor + 3) & (rows <= floor + 20)
+    assert np.abs(cells.wall_normal[walls] @ np.array([0.0, 1.0, 0.0])).max() < 1e-12  # vertical
+    assert not phase.wall_supported_packs(walls, scene.gravity).any()
+    bottom = (cells.volume_fraction > 0) & (rows <= floor + 3)
+    assert phase.wall_supported_packs(walls | bottom, scene.gravity)[walls].all()
+
+
 def test_cylinder_bed_from_gmsh_carries_its_weight(tmp_path):
     """gmsh-meshed cylinder, inlet and outlet by physical group, 8 cells across: inflow = U × the
     inlet facets' area; the pressure drop over 0.1–0.2 s (the lifted bed) within 25 % of the bed
