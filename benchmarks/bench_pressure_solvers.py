@@ -4,7 +4,8 @@ alternating, so that both see the same machine.
 
     python benchmarks/bench_pressure_solvers.py [SCENE ...] [--t-end T] [--repeat N]
 
-e.g. ``kuipers_jet --t-end 3`` (README: 19.9 / 17.9 s against 28.1 / 27.6 s on one core).  The
+e.g. ``kuipers_jet --t-end 3`` (README: 19.9 / 17.9 s against 28.1 / 27.6 s on one core, measured
+before the warm-up run was added, so the first 19.9 s included loading the kernels).  The
 scenes run with their own seed and one output at the end; the two solvers give the same physics
 to round-off, and Garg's sign tests on a bed at rest turn that into other realizations within a
 few steps, so the step counts differ a little.

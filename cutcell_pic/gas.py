@@ -64,6 +64,11 @@ def face_shape(shape, d):
     return tuple(s)
 
 
+def _matrix_key(matrix):
+    """A CSC matrix's pattern and values as bytes: equal keys, the same matrix."""
+    return matrix.indptr.tobytes(), matrix.indices.tobytes(), matrix.data.tobytes()
+
+
 class GasSolver:
     """The carrier phase on a cut-cell grid with its boundary conditions.
 
@@ -669,20 +674,20 @@ class GasSolver:
         in the reverse Cuthill–McKee order (`_setup_band`; LAPACK pbtrf / pbtrs through scipy),
         refactorized whenever the matrix changes: a direct solve, to round-off, that depends on
         nothing but this matrix.  Falls back to `_solve_spd` where the band is not positive definite."""
-        key = (matrix.indptr.tobytes(), matrix.indices.tobytes(), matrix.data.tobytes())
-        cached = self._bands.get(name)
-        if cached is None or cached[0] != key:
-            band = np.zeros((self.band_width + 1, matrix.shape[0]))
-            if not K.upper_band(matrix.indptr, matrix.indices, matrix.data, self._band_position, band):
-                raise SolverError(f"{name} matrix reaches outside the band of its unknowns' face neighbours")
-            try:
-                cached = (key, sla.cholesky_banded(band, overwrite_ab=True, check_finite=False))
-            except np.linalg.LinAlgError:
-                return self._solve_spd(name, matrix, rhs)
-            self._bands[name] = cached
+        try:
+            factor = self._reused(self._bands, name, matrix, self._band_cholesky)
+        except np.linalg.LinAlgError:
+            return self._solve_spd(name, matrix, rhs)
         x = np.empty(matrix.shape[0])
-        x[self._band_order] = sla.cho_solve_banded((cached[1], False), rhs[self._band_order], check_finite=False)
+        x[self._band_order] = sla.cho_solve_banded((factor, False), rhs[self._band_order], check_finite=False)
         return x
+
+    def _band_cholesky(self, matrix):
+        """U of the band's U^T U in the `_setup_band` order (LinAlgError where not positive definite)."""
+        band = np.zeros((self.band_width + 1, matrix.shape[0]))
+        if not K.upper_band(matrix.indptr, matrix.indices, matrix.data, self._band_position, band):
+            raise SolverError("pressure matrix reaches outside the band of its unknowns' face neighbours")
+        return sla.cholesky_banded(band, overwrite_ab=True, check_finite=False)
 
     def _solve_spd(self, name, matrix, rhs):
         """Solve a symmetric positive definite system: conjugate gradients preconditioned by the
@@ -690,8 +695,7 @@ class GasSolver:
         fresh LU.  Converged to 1e-13 of |rhs|, so continuity holds to round-off."""
         cached = self._factors.get(name)
         if cached is not None and cached[1].shape == matrix.shape:
-            key = (matrix.indptr.tobytes(), matrix.indices.tobytes(), matrix.data.tobytes())
-            if key == cached[0]:
+            if _matrix_key(matrix) == cached[0]:
                 return cached[1].solve(rhs)
             lu = cached[1]
             preconditioner = spla.LinearOperator(matrix.shape, matvec=lu.solve, dtype=float)
@@ -738,11 +742,17 @@ class GasSolver:
 
     def _factor(self, name, matrix):
         """Sparse LU of ``matrix``, reused while the matrix is unchanged (constant ε_g, β and Δt)."""
-        key = (matrix.indptr.tobytes(), matrix.indices.tobytes(), matrix.data.tobytes())
-        cached = self._factors.get(name)
+        return self._reused(self._factors, name, matrix, spla.splu)
+
+    @staticmethod
+    def _reused(store, name, matrix, factorize):
+        """``factorize(matrix)``, kept in ``store[name]`` with the matrix's bytes and reused while the
+        matrix is the same, byte for byte."""
+        key = _matrix_key(matrix)
+        cached = store.get(name)
         if cached is None or cached[0] != key:
-            cached = (key, spla.splu(matrix))
-            self._factors[name] = cached
+            cached = (key, factorize(matrix))
+            store[name] = cached
         return cached[1]
 
     # ------------------------------------------------------------------------- diagnostics

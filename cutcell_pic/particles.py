@@ -484,9 +484,9 @@ class ParticlePhase:
         if seat is None:
             size = np.linalg.norm(g)
             down = np.asarray(g) / size if size > 0 else np.zeros(3)
-            # beyond round-off: the cut pieces of a vertical wall turned against the grid carry normals
-            # with g-components of ~1e-17, and as seats they held every pack along the walls of the
-            # rotated bed (257 cells up its four sides), where the aligned bed's walls hold none
+            # beyond round-off: the cut pieces of a vertical wall carry unit normals with g-components up
+            # to ~2e-15, and as seats they held every pack along the rotated bed's four side walls (142
+            # cells) and the hopper's cylinder (558), where the aligned bed's box walls hold none
             seat = (self.cells.wall_area > 0) & (self.cells.wall_normal @ down > SEAT_SLOPE) & ~self.outlet_cell
             for d in range(3):
                 side = 0 if g[d] < 0 else 1

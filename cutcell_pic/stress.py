@@ -51,8 +51,8 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
     Garg alone with its rules from 0.63 instead of 0.6: 0.90, one seed); the push cannot stop a pack that moves as a whole (the clip
     allows no more than (1+e)(v_s − Ṽ), and mfix-exa alone overfilled cells to ε_s > 1 within
     1.5 s), which Garg's rules do above ε_hold.  Measured (README): with e = 0 (``restitution``:
-    a slow parcel is brought up to the local mean, not past it) the Kuipers jet carries 0.99 of its
-    weight over ten seeds (1.00 before the parcels read ∇p at cell centres, then also with 4× and
+    a slow parcel is brought up to the local mean, not past it) the Kuipers jet carries 1.03 of its
+    weight over ten seeds (0.99 and 1.00 over earlier realizations, the latter also with 4× and
     10× the parcels; e = 0.85: 0.965, 0.92, 0.91); the
     uniformly fluidized bed 1.09 (e = 0.85) / 1.20 (e = 0) (Garg alone: 0.97), so that scene keeps
     Garg's model.

@@ -57,8 +57,8 @@ def test_rotated_bed_carries_the_aligned_beds_pressure_drop(tmp_path):
 def test_the_rotated_beds_side_walls_hold_no_pack(tmp_path):
     """Garg's case 1a acts in packs that rest on a wall.  The rotated bed's four side walls are
     vertical, as the aligned bed's box walls are, and hold nothing up: a pack along them, above the
-    floor, is not held (their cut pieces' unit normals have g-components of ~1e-17: counted as
-    seats they held 257 cells up the four sides); joined to a pack on the floor facets, it is."""
+    floor, is not held (their cut pieces' unit normals have g-components up to ~2e-15: counted as
+    seats they held 142 cells up the four sides); joined to a pack on the floor facets, it is."""
     scene = load_scene(os.path.join(EXAMPLES, "uniform_bed_rotated.py"), {})
     sim = cp.Simulation(scene, str(tmp_path), progress=False)
     phase, cells = sim.mppic.particles, sim.cells
@@ -105,8 +105,9 @@ def test_hopper_reports_its_discharge_against_beverloo(tmp_path):
     beside Beverloo's W = C ρ_b √g (D_o − k d_p)^{5/2} = 0.58 · 1450 · √9.81 · (0.04 − 1.4 · 0.002)^{5/2}
     = 0.70 kg/s.  The mean rate over 0.2–0.4 s must lie within 40 % of it: the model has neither wall
     nor inter-particle friction (which Beverloo's C carries), and the outlet is two cells across, so
-    only the order and the regime can be asked for; measured 0.82 × (0.57 × and 1.45 × with 4 and 8
-    parcels per cell).  Before the parcels in outlet cells were freed of A_coll the pack stood on
+    only the order and the regime can be asked for; measured 0.89 × (0.88 × while the cylinder's
+    vertical walls still held packs; 0.82 ×, and 0.57 × / 1.45 × with 4 / 8 parcels per cell, some
+    sessions before).  Before the parcels in outlet cells were freed of A_coll the pack stood on
     the outlet: 0 kg/s."""
     sim, summary, rows = run_scene("hopper", tmp_path, 0.4, cell=0.02, parcels_per_cell=6)
     assert np.all(np.diff(rows["parcels"]) <= 0)
