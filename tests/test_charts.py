@@ -77,7 +77,10 @@ def test_accuracy_rows_carry_errors_and_scaling_an_exponent(charts):
             assert np.isfinite(float(r["bed_height_error"])) and np.isfinite(float(r["profile_error"])), r
     assert sum(r["bed_height_error"] != "" for r in accuracy) >= len(accuracy) - 2
     scaling = rows_of(charts, "scaling")
-    for kind in ("cells", "parcels"):  # 8x the cells (parcels fixed) or 16x the parcels (grid fixed) cost more
+    for kind in ("cells", "parcels"):  # 8x the cells (parcels fixed) or 16x the parcels (grid fixed), each timed
+        # (which costs more is a timing, for the benchmark to show, not for a test to assert: on a fresh
+        # machine the quick sweep's 16x the parcels once came out faster per step, 0.074 against 0.107 s)
         mine = sorted((r for r in scaling if r["varied"] == kind), key=lambda r: float(r[kind]))
-        assert len(mine) >= 2 and float(mine[-1]["seconds_per_step"]) > float(mine[0]["seconds_per_step"]), kind
+        assert len(mine) >= 2 and float(mine[-1][kind]) > float(mine[0][kind]), kind
+        assert all(np.isfinite(float(r["seconds_per_step"])) and float(r["seconds_per_step"]) > 0 for r in mine), kind
         assert np.isfinite(float(mine[0]["exponent"]))
