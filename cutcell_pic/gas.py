@@ -17,6 +17,7 @@ convective time step and the corrected field satisfies discrete continuity to ro
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -24,6 +25,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import reverse_cuthill_mckee
+from threadpoolctl import ThreadpoolController
 
 from . import _gas_kernels as K
 from .boundary import (INFLOW, OUTFLOW, WALL_SLIP, BoundaryError, Inflow, PressureOutlet, SurfaceInflow,
@@ -62,6 +64,26 @@ def face_shape(shape, d):
     s = list(shape)
     s[d] += 1
     return tuple(s)
+
+
+@functools.cache
+def _blas_controller():
+    """The BLAS/LAPACK libraries loaded (numpy's and scipy's OpenBLAS), found once."""
+    return ThreadpoolController()
+
+
+def _serial_blas(method):
+    """Run ``method`` with BLAS and LAPACK on one thread.  The solves of a step are milliseconds
+    each, too small to share out, and OpenBLAS's threads spin while they wait: the uniform bed's
+    0.2 s took 8.0 s wall and 15.5 s CPU with its default two threads against 7.2 / 7.3 s with
+    one, and 26 s against 7.2 s when two runs shared the two cores (as the test suite does)."""
+
+    @functools.wraps(method)
+    def serial(*args, **kwargs):
+        with _blas_controller().limit(limits=1, user_api="blas"):
+            return method(*args, **kwargs)
+
+    return serial
 
 
 def _matrix_key(matrix):
@@ -475,6 +497,7 @@ class GasSolver:
             limit = min(limit, float(per_face.min()))
         return min(dt_max, cfl * limit)
 
+    @_serial_blas
     def step(self, state: GasState, dt: float, eps_g=None, beta=None, v_s=None, eps_dt: float | None = None) -> dict:
         """Advance the gas by ``dt``.
 
