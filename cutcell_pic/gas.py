@@ -345,6 +345,9 @@ class GasSolver:
         index[masters] = np.arange(len(masters))
         self.unknown = np.where(target >= 0, index[np.maximum(target, 0)], -1).astype(np.int64)
         self.n_unknowns = len(masters)
+        if self.n_unknowns == 0:
+            raise BoundaryError(f"no fluid cell of the {self.grid.shape} grid has an open face to another: "
+                                "there is nothing for the gas to flow through")
 
     def _setup_band(self):
         """A reverse Cuthill–McKee order of the pressure unknowns (new → old), its inverse (old →

@@ -2,7 +2,7 @@
 
 Error cases: a box inflow the geometry closes, a forced time step above the stability limit,
 inflow with no outlet, a NaN in the state or in the coupling inputs, a periodic axis the
-geometry does not repeat along, an unknown box face, an unknown facet tag, inputs of the wrong
+geometry does not repeat along, a grid whose cells open to no other, an unknown box face, an unknown facet tag, inputs of the wrong
 shape or range.  Continuity: after each step on cut-cell geometries with inflow and outflow
 (surface patches on the pipe; box patches around an obstacle), with ε_g changing in time and a
 non-uniform drag, the largest per-cell imbalance Σ A|f| ε_f u_f − source is ≤ 1e-10 of the
@@ -66,6 +66,14 @@ def test_inflow_without_outlet(pipe, obstacle):
     geom, cells = obstacle
     with pytest.raises(cp.BoundaryError, match="outlet"):
         cp.GasSolver(cells, geom, PROPS, boundaries=[cp.Inflow("x+", 0.1)])
+
+
+def test_a_grid_whose_cells_open_to_no_other_cell():
+    """One cell, or one cell along every open axis: no face joins two cells (a wrap joins a cell to itself)."""
+    cells = cp.cut_cells(cp.Grid((0, 0, 0), (0.1, 0.1, 0.1), (1, 1, 1)), cp.empty_geometry())
+    for periodic in ((), ("x", "y")):
+        with pytest.raises(cp.BoundaryError, match="nothing for the gas to flow through"):
+            cp.GasSolver(cells, cp.empty_geometry(), PROPS, periodic=periodic)
 
 
 def test_periodic_axis_the_geometry_does_not_repeat(obstacle):
