@@ -6,9 +6,11 @@ mfix-exa push are not momentum-conserving, so their net impulse is a force on th
 only a wall could give.  Each step the script repeats the parcel update from the same state
 without A_coll (V = Ṽ), on a copy of the parcels, and records Σ m_p (V − Ṽ) / Δt (vertical, per
 bed area); for exa-garg also with the push alone (mfix-exa), splitting that into the push,
-Σ m_p (V_push − Ṽ) / Δt, and Garg's rules, Σ m_p (V − V_push) / Δt.  What Δp/W and
-these two fractions leave over is what the floor carries (the side walls are free-slip for the
-solids).  Two or three parcel updates per step: 2–3× the run's parcel cost.
+Σ m_p (V_push − Ṽ) / Δt, and Garg's rules, Σ m_p (V − V_push) / Δt; where the model has them, also
+without ``eps_max``'s rebound and without case 1a: Σ m_p (V − V_without) / Δt is what that rule
+adds to A_coll's force in the step, all else (the state, the other rules) as it is.  What Δp/W and
+A_coll leave over is what the floor carries (the side walls are free-slip for the solids).  One
+parcel update per variant per step: 2–4× the run's parcel cost.
 
     python benchmarks/stress_budget.py examples/kuipers_jet.py --t-end 3 --from 1.5 [--set parcels=18240]
     python benchmarks/stress_budget.py examples/uniform_bed.py --restart out/uniform_bed/checkpoint.npz --t-end 8.7 --from 7.2
@@ -42,21 +44,26 @@ def main(argv=None):
     axis = int(np.argmax(np.abs(scene.gravity)))
     up = -np.sign(scene.gravity[axis])
     advance, settings, log = phase.advance, phase.settings, []
-    trials = ("none", "mfix-exa") if settings.stress.name == "exa-garg" else ("none",)
+    stress = settings.stress
+    variants = {"none": dataclasses.replace(stress, name="none")}  # V = Ṽ: A_coll's whole force
+    if stress.name == "exa-garg":
+        variants["push"] = dataclasses.replace(stress, name="mfix-exa")  # the push alone: what the rules add
+    if stress.packing_rules and stress.eps_max is not None:
+        variants["eps_max"] = dataclasses.replace(stress, eps_max=None)
+    if stress.packing_rules and stress.case_1a:
+        variants["case 1a"] = dataclasses.replace(stress, case_1a=False)
 
     def budget_advance(parcels, dt, *fields):
         velocities = []
-        for name in trials:
+        for variant in variants.values():
             trial = copy.deepcopy(parcels)
-            phase.settings = dataclasses.replace(settings, stress=dataclasses.replace(settings.stress, name=name))
+            phase.settings = dataclasses.replace(settings, stress=variant)
             advance(trial, dt, *fields)
             velocities.append(trial.velocity[:, axis])
         phase.settings = settings
         left = advance(parcels, dt, *fields)  # last: its sums are the ones the step deposits
         mass = parcels.volume * parcels.density
-        total = up * mass @ (parcels.velocity[:, axis] - velocities[0]) / dt
-        push = up * mass @ (velocities[-1] - velocities[0]) / dt  # 0 without the split
-        log.append((sim.state.time + dt, dt, total, push))
+        log.append((sim.state.time + dt, dt, *(up * mass @ (parcels.velocity[:, axis] - v) / dt for v in velocities)))
         return left
 
     phase.advance = budget_advance
@@ -64,15 +71,19 @@ def main(argv=None):
         status = sim.run(t_end=args.t_end, restart=args.restart)["status"]
     except cp.SimulationError as error:  # a blow-up: the budget of the window it reached
         status = str(error)
-    t, dt, total, push = np.array(log).T
+    t, dt, *forces = np.array(log).T
     rows = np.genfromtxt(os.path.join(sim.out_dir, "monitors.csv"), delimiter=",", names=True)
     sel, mon = t >= args.t0, rows["time"] >= args.t0
     bed_weight = sim.bed_weight_per_area()
     weight = bed_weight * scene.bed_cross_section(sim.cells)
     dp = np.average(rows["pressure_drop"][mon], weights=rows["dt"][mon]) / bed_weight
-    a_coll, pushed = (np.average(f[sel], weights=dt[sel]) / weight for f in (total, push))
-    split = f" (push {pushed:+.3f}, Garg's rules {a_coll - pushed:+.3f})" if len(trials) > 1 else ""
-    print(f"{scene.name} ({settings.stress.name}), t ≥ {args.t0:g} s ({status} at t = {t[-1]:.4g} s), "
+    share = dict(zip(variants, (np.average(f[sel], weights=dt[sel]) / weight for f in forces)))
+    a_coll = share.pop("none")
+    if "push" in share:
+        rules = share.pop("push")
+        share = {"push": a_coll - rules, "Garg's rules": rules, **share}
+    split = " (" + ", ".join(f"{name} {value:+.3f}" for name, value in share.items()) + ")" if share else ""
+    print(f"{scene.name} ({stress.name}), t ≥ {args.t0:g} s ({status} at t = {t[-1]:.4g} s), "
           f"fractions of the bed weight: gas (Δp) {dp:.3f}, A_coll {a_coll:+.3f}{split}, "
           f"left to the floor {1 - dp - a_coll:+.3f}")
 
