@@ -243,3 +243,29 @@ def test_auto_takes_the_banded_cholesky_where_the_band_is_narrow(shape, periodic
     if width is not None:  # a cube's breadth-first levels are diagonal planes: 444 here, not 576
         assert width <= solver_.band_width <= 1.05 * width + 1  # RCM is a heuristic: 165 for the ring
     assert solver_.pressure_solver == solver
+
+
+def test_the_gas_step_runs_blas_on_one_thread(monkeypatch):
+    """The solves of a step are milliseconds each: shared out, OpenBLAS's spinning threads made two
+    runs on two cores 3.6× slower (`gas._serial_blas`).  Every BLAS library is on one thread while
+    the banded Cholesky factorizes, and back at its own count after the step."""
+    import scipy.linalg
+    from threadpoolctl import ThreadpoolController
+
+    controller = ThreadpoolController()
+    before = [lib["num_threads"] for lib in controller.info()]
+    seen = []
+    factorize = scipy.linalg.cholesky_banded
+
+    def watched(*args, **kwargs):
+        seen.append([lib["num_threads"] for lib in ThreadpoolController().info() if lib["user_api"] == "blas"])
+        return factorize(*args, **kwargs)
+
+    monkeypatch.setattr(scipy.linalg, "cholesky_banded", watched)
+    grid = cp.Grid((0, 0, 0), (0.1, 0.3, 0.02), (8, 24, 2))
+    solver = cp.GasSolver(cp.cut_cells(grid, cp.empty_geometry()), cp.empty_geometry(), cp.GasProperties(1.2, 1.8e-5),
+                          gravity=(0, -9.81, 0), boundaries=[cp.Inflow("y-", 0.5), cp.PressureOutlet("y+", 0.0)])
+    assert solver.pressure_solver == "banded"
+    solver.step(solver.initial_state(), 1e-3)
+    assert seen and all(threads == [1] * len(threads) for threads in seen)
+    assert [lib["num_threads"] for lib in controller.info()] == before
