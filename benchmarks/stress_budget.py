@@ -7,10 +7,10 @@ only a wall could give.  Each step the script repeats the parcel update from the
 without A_coll (V = Ṽ), on a copy of the parcels, and records Σ m_p (V − Ṽ) / Δt (vertical, per
 bed area); for exa-garg also with the push alone (mfix-exa), splitting that into the push,
 Σ m_p (V_push − Ṽ) / Δt, and Garg's rules, Σ m_p (V − V_push) / Δt; where the model has them, also
-without ``eps_max``'s rebound and without case 1a: Σ m_p (V − V_without) / Δt is what that rule
-adds to A_coll's force in the step, all else (the state, the other rules) as it is.  What Δp/W and
+without ``eps_max``'s rebound, without case 1a and without "slow down" (e2 = 1): Σ m_p (V − V_without) / Δt
+is what that rule adds to A_coll's force in the step, all else (the state, the other rules) as it is.  What Δp/W and
 A_coll leave over is what the floor carries (the side walls are free-slip for the solids).  One
-parcel update per variant per step: 2–4× the run's parcel cost.
+parcel update per variant per step: 2–5× the run's parcel cost.
 
     python benchmarks/stress_budget.py examples/kuipers_jet.py --t-end 3 --from 1.5 [--set parcels=18240]
     python benchmarks/stress_budget.py examples/uniform_bed.py --restart out/uniform_bed/checkpoint.npz --t-end 8.7 --from 7.2
@@ -52,6 +52,8 @@ def main(argv=None):
         variants["eps_max"] = dataclasses.replace(stress, eps_max=None)
     if stress.packing_rules and stress.case_1a:
         variants["case 1a"] = dataclasses.replace(stress, case_1a=False)
+    if stress.packing_rules and stress.e2 != 1.0:
+        variants["slow down"] = dataclasses.replace(stress, e2=1.0)  # V = e2 Ṽ with e2 = 1 changes nothing
 
     def budget_advance(parcels, dt, *fields):
         velocities = []
