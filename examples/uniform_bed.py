@@ -2,8 +2,8 @@
 
 A 10 × 50 × 2 cm box (20 × 100 × 4 cells), glass beads d_p = 1 mm, ρ_p = 2500 kg/m³, air at
 0.8 m/s superficial velocity through the whole bottom face, free-slip walls for gas and solids,
-Gidaspow drag ("Wen & Yu / Ergun"), Garg's frictional model (e1 = 0.3, e2 = 0.5, case 1a, rebound
-along every direction above ε_s = 0.64),
+Gidaspow drag ("Wen & Yu / Ergun"), Garg's frictional model (e1 = 0.3, e2 = 0.5 as in the seed,
+``--set e1=E`` to change them; case 1a, rebound along every direction above ε_s = 0.64),
 ~16,000 parcels (~19 particles each), bed weight 1.96 kPa.  The time-averaged pressure drop
 must carry the bed's weight.  A few minutes on one core for 3 s:
 
@@ -18,7 +18,7 @@ EPS_BED = 0.58
 EPS_MAX = 0.64  # above it any parcel moving into denser packing rebounds: without it a cell overfilled at 7.57 s
 
 
-def build(refine=1, parcels=16000, t_end=3.0, stress="garg"):
+def build(refine=1, parcels=16000, t_end=3.0, stress="garg", e1=0.3, e2=0.5):
     bed_height = BED_WEIGHT * WIDTH * DEPTH / 9.81 / 2500.0 / (EPS_BED * WIDTH * DEPTH)
     walls = [cp.Wall(face, slip=True) for face in ("x-", "x+", "z-", "z+")]
     return cp.Scene(
@@ -31,7 +31,7 @@ def build(refine=1, parcels=16000, t_end=3.0, stress="garg"):
         solids=cp.Solids(region=((0, 0, 0), (WIDTH, bed_height, DEPTH)), solids_fraction=EPS_BED,
                          diameter=1e-3, density=2500.0, parcels=parcels),
         particles=cp.ParticleSettings(drag_law="gidaspow", restitution_normal=0.3,
-                                      stress=cp.StressModel(stress, eps_cp=0.6, e1=0.3, e2=0.5, case_1a=True,
+                                      stress=cp.StressModel(stress, eps_cp=0.6, e1=e1, e2=e2, case_1a=True,
                                                             eps_max=EPS_MAX)),
         t_end=t_end, dt_max=1e-3, parcel_cfl=0.2, output_interval=0.05,
     )
