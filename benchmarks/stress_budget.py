@@ -7,10 +7,11 @@ only a wall could give.  Each step the script repeats the parcel update from the
 without A_coll (V = Ṽ), on a copy of the parcels, and records Σ m_p (V − Ṽ) / Δt (vertical, per
 bed area); for exa-garg also with the push alone (mfix-exa), splitting that into the push,
 Σ m_p (V_push − Ṽ) / Δt, and Garg's rules, Σ m_p (V − V_push) / Δt; where the model has them, also
-without ``eps_max``'s rebound, without case 1a and without "slow down" (e2 = 1): Σ m_p (V − V_without) / Δt
-is what that rule adds to A_coll's force in the step, all else (the state, the other rules) as it is.  What Δp/W and
-A_coll leave over is what the floor carries (the side walls are free-slip for the solids).  One
-parcel update per variant per step: 2–5× the run's parcel cost.
+without ``eps_max``'s rebound, without case 1a and without "slow down" (e2 = 1):
+Σ m_p (V − V_without) / Δt is what that rule adds to A_coll's force in the step, all else (the
+state, the other rules) as it is.  What Δp/W and A_coll leave over is what the floor carries (the
+side walls are free-slip for the solids).  One parcel update per variant per step: 2–5× the run's
+parcel cost.
 
     python benchmarks/stress_budget.py examples/kuipers_jet.py --t-end 3 --from 1.5 [--set parcels=18240]
     python benchmarks/stress_budget.py examples/uniform_bed.py --restart out/uniform_bed/checkpoint.npz --t-end 8.7 --from 7.2
@@ -47,7 +48,7 @@ def main(argv=None):
     stress = settings.stress
     variants = {"none": dataclasses.replace(stress, name="none")}  # V = Ṽ: A_coll's whole force
     if stress.name == "exa-garg":
-        variants["push"] = dataclasses.replace(stress, name="mfix-exa")  # the push alone: what the rules add
+        variants["Garg's rules"] = dataclasses.replace(stress, name="mfix-exa")  # V − V_push: what the rules add
     if stress.packing_rules and stress.eps_max is not None:
         variants["eps_max"] = dataclasses.replace(stress, eps_max=None)
     if stress.packing_rules and stress.case_1a:
@@ -81,9 +82,8 @@ def main(argv=None):
     dp = np.average(rows["pressure_drop"][mon], weights=rows["dt"][mon]) / bed_weight
     share = dict(zip(variants, (np.average(f[sel], weights=dt[sel]) / weight for f in forces)))
     a_coll = share.pop("none")
-    if "push" in share:
-        rules = share.pop("push")
-        share = {"push": a_coll - rules, "Garg's rules": rules, **share}
+    if "Garg's rules" in share:
+        share = {"push": a_coll - share["Garg's rules"], **share}
     split = " (" + ", ".join(f"{name} {value:+.3f}" for name, value in share.items()) + ")" if share else ""
     print(f"{scene.name} ({stress.name}), t ≥ {args.t0:g} s ({status} at t = {t[-1]:.4g} s), "
           f"fractions of the bed weight: gas (Δp) {dp:.3f}, A_coll {a_coll:+.3f}{split}, "

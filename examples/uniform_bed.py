@@ -3,7 +3,7 @@
 A 10 × 50 × 2 cm box (20 × 100 × 4 cells), glass beads d_p = 1 mm, ρ_p = 2500 kg/m³, air at
 0.8 m/s superficial velocity through the whole bottom face, free-slip walls for gas and solids,
 Gidaspow drag ("Wen & Yu / Ergun"), Garg's frictional model (e1 = 0.3, e2 = 0.5 as in the seed,
-``--set e1=E`` to change them; case 1a, rebound along every direction above ε_s = 0.64),
+``--set e1=E``, ``--set e2=E`` to change them; case 1a, rebound along every direction above ε_s = 0.64),
 ~16,000 parcels (~19 particles each), bed weight 1.96 kPa.  The time-averaged pressure drop
 must carry the bed's weight.  A few minutes on one core for 3 s:
 

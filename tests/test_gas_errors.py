@@ -69,7 +69,7 @@ def test_inflow_without_outlet(pipe, obstacle):
 
 
 def test_a_grid_whose_cells_open_to_no_other_cell():
-    """One cell, or one cell along every open axis: no face joins two cells (a wrap joins a cell to itself)."""
+    """One cell, walled or periodic along x and y: no face joins two cells (a wrap joins the cell to itself)."""
     cells = cp.cut_cells(cp.Grid((0, 0, 0), (0.1, 0.1, 0.1), (1, 1, 1)), cp.empty_geometry())
     for periodic in ((), ("x", "y")):
         with pytest.raises(cp.BoundaryError, match="nothing for the gas to flow through"):
