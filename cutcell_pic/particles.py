@@ -505,9 +505,9 @@ def slp_vectorized():
 
     numba leaves it off (``NUMBA_SLP_VECTORIZE=0``) and reads the setting at each compile, so this
     turns it on for the parcel kernels alone.  It packs the four values of a node's row (`gather_rows`,
-    `_add_row`) into vector loads and arithmetic: ~9 % fewer instructions per parcel-step and
-    about as much less time (box, 10⁶ parcels, `perf stat`); IEEE operations lane by lane, no
-    reassociation, so the results are bit for bit those of the scalar code."""
+    `_add_row`) into vector loads and arithmetic: 9.5 % fewer instructions per parcel-step (box, 10⁶
+    parcels, `perf stat`), 5–23 % less time in paired runs of the step (README, throughput); IEEE
+    operations lane by lane, no reassociation, so the results are bit for bit the scalar code's."""
     saved = numba.config.SLP_VECTORIZE
     numba.config.SLP_VECTORIZE = 1
     try:
