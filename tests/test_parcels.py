@@ -952,35 +952,31 @@ def test_seeded_volume_matches_fluid_volume_of_a_cut_region(how):
         assert np.all(upper.position[:, 2] > 0)
 
 
-def _gather_rows_py(pack, idx, w):
-    g0 = g1 = g2 = g3 = 0.0
-    for q in range(idx.size):
-        r = idx[q]
-        g0, g1, g2, g3 = g0 + w[q] * pack[r, 0], g1 + w[q] * pack[r, 1], g2 + w[q] * pack[r, 2], g3 + w[q] * pack[r, 3]
-    return g0, g1, g2, g3
 
+def test_slp_vectorized_kernels_give_the_scalar_results_bit_for_bit(monkeypatch):
+    """The parcel kernels compile with LLVM's SLP vectorizer (`slp_vectorized`): `gather_rows` compiled so
+    packs a node's four values into vector arithmetic (on x86) and returns the scalar build's numbers
+    exactly; numba's setting is restored afterwards, also after an error."""
+    import platform
 
-def test_slp_vectorized_kernels_give_the_scalar_results_bit_for_bit():
-    """The parcel kernels compile with LLVM's SLP vectorizer (`slp_vectorized`): a node-row gather compiled so
-    packs its four sums into vector arithmetic and returns the scalar build's numbers exactly; the setting
-    is numba's again afterwards, also after an error."""
     import numba
 
+    from cutcell_pic.interpolate import gather_rows
     from cutcell_pic.particles import slp_vectorized
 
+    monkeypatch.setattr(numba.config, "SLP_VECTORIZE", 0)
     rng = np.random.default_rng(3)
     pack, idx, w = rng.normal(size=(500, 4)), rng.integers(0, 500, 64), rng.random(64)
-    before = numba.config.SLP_VECTORIZE
-    scalar = njit(_gather_rows_py)
-    expected = scalar(pack, idx, w)
-    vector = njit(_gather_rows_py)
+    scalar, vector = njit(gather_rows.py_func), njit(gather_rows.py_func)
+    expected = scalar(pack, idx, w, 0, 64)
     with slp_vectorized():
-        got = vector(pack, idx, w)
-    assert got == expected
-    assert numba.config.SLP_VECTORIZE == before
-    asm = lambda f: next(iter(f.inspect_asm().values()))
-    assert "mulpd" in asm(vector) and "mulpd" not in asm(scalar)
+        got = vector(pack, idx, w, 0, 64)
+    assert got == expected and got != (0.0, 0.0, 0.0, 0.0)
+    assert numba.config.SLP_VECTORIZE == 0
+    if platform.machine() in ("x86_64", "AMD64"):
+        asm = lambda f: next(iter(f.inspect_asm().values()))
+        assert "mulpd" in asm(vector) and "mulpd" not in asm(scalar)
     with pytest.raises(ZeroDivisionError):
         with slp_vectorized():
             1 / 0
-    assert numba.config.SLP_VECTORIZE == before
+    assert numba.config.SLP_VECTORIZE == 0
