@@ -9,10 +9,14 @@ pinned to one CPU), after JIT warm-up, parcels sorted by cell once before timing
 rest with hydrostatic pressure.  Wall-clock and CPU (process) seconds are both recorded: on a
 shared machine the CPU time is the steadier of the two.
 
-    python benchmarks/bench_parcels.py [--quick] [--cpu N]
+    python benchmarks/bench_parcels.py [--quick] [--cpu N] [--instructions]
 
 Writes benchmarks/results/parcels_throughput.csv and .png; prints the table and the fitted
-exponent of time per step against parcel count.
+exponent of time per step against parcel count.  ``--instructions`` instead counts the instructions
+and cycles per parcel-step with Linux `perf stat` (two runs per case, k and k + K steps, the
+difference over K: the set-up cancels), into parcels_instructions.csv: on a shared machine whose
+timings scatter by ±15 % the instruction count repeats to ~1 % (the cycles scatter as the
+times do).
 """
 
 import os
@@ -25,6 +29,8 @@ import argparse  # noqa: E402
 import csv  # noqa: E402
 import datetime  # noqa: E402
 import platform  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -84,10 +90,18 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="10³–10⁴ parcels, a few steps (smoke test)")
     ap.add_argument("--cpu", type=int, default=None, help="the CPU to pin to (default: the last one allowed)")
+    ap.add_argument("--instructions", action="store_true", help="instructions and cycles per parcel-step (perf stat)")
+    ap.add_argument("--case", nargs=3, metavar=("SCENE", "PARCELS", "STEPS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     cpu = args.cpu if args.cpu is not None else max(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {cpu})
+    if args.case:  # one measurement, for `count_instructions`' perf stat
+        print(measure(args.case[0], int(args.case[1]), int(args.case[2]))["parcels"])
+        return
     counts = (1_000, 10_000) if args.quick else (10_000, 100_000, 1_000_000)
+    if args.instructions:
+        count_instructions(counts, cpu, write=not args.quick)
+        return
     rows = []
     for name in ("box", "hopper"):
         for n in counts:
@@ -114,6 +128,38 @@ def main():
         writer.writeheader()
         writer.writerows(rows)
     plot(rows)
+
+
+def count_instructions(counts, cpu, write=True, base_steps=2):
+    """Per scene and parcel count: `perf stat` of `measure` with base_steps and base_steps + K steps;
+    (instructions, cycles) of the difference / (K · parcels)."""
+    rows = []
+    for name in ("box", "hopper"):
+        for n in counts:
+            extra = max(20, min(40, int(4e6 / n)))
+            totals = []
+            for steps in (base_steps, base_steps, base_steps + extra):  # the first fills numba's cache
+                cmd = ["perf", "stat", "-x,", "-e", "instructions,cycles", sys.executable, os.path.abspath(__file__),
+                       "--cpu", str(cpu), "--case", name, str(n), str(steps)]
+                run = subprocess.run(cmd, capture_output=True, text=True, check=True)
+                counted = {f[2].split(":")[0]: float(f[0]) for f in (line.split(",") for line in run.stderr.splitlines())
+                           if len(f) > 2 and f[0].replace(".", "", 1).isdigit()}
+                totals.append((counted["instructions"], counted["cycles"]))
+                parcels = int(run.stdout.split()[-1])
+            per = [(b - a) / (extra * parcels) for a, b in zip(*totals[1:])]
+            row = {"scene": name, "parcels": parcels, "steps": extra, "instructions_per_parcel_step": per[0],
+                   "cycles_per_parcel_step": per[1], "instructions_per_cycle": per[0] / per[1],
+                   "machine": platform.processor() or platform.machine(), "pinned_cpu": cpu,
+                   "date": datetime.date.today().isoformat()}
+            rows.append(row)
+            print(f"{name:7s} {parcels:>9d} parcels  {per[0]:7.0f} instructions and {per[1]:7.0f} cycles per parcel-step "
+                  f"({row['instructions_per_cycle']:.2f} per cycle)")
+    if write:
+        os.makedirs(RESULTS, exist_ok=True)
+        with open(os.path.join(RESULTS, "parcels_instructions.csv"), "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
 
 
 def plot(rows):

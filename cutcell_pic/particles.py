@@ -17,10 +17,8 @@ each parcel at its new position as it moves it, so the deposition after a step
 
 from __future__ import annotations
 
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 from numba import njit
 
@@ -421,9 +419,8 @@ class ParticlePhase:
             raise ParcelError("deposit(parcels, appended) completes the sums of an advance, but none is pending")
         self._advanced = False
         cell_sums, face_sums = self._sums
-        with slp_vectorized():
-            _deposit(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.drag, parcels.status,
-                     first, self.lo, self.inv_h, self.shape, self.nodes, self.interior, cell_sums, face_sums)
+        _deposit(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.drag, parcels.status,
+                 first, self.lo, self.inv_h, self.shape, self.nodes, self.interior, cell_sums, face_sums)
         eps_s, v_s = _group_average(cell_sums, self.target, self.group_fluid, *self.groups)
         eps_s, v_s = _spread_overfull(eps_s.reshape(self.kappa.shape), v_s.reshape(self.kappa.shape + (3,)), self.kappa,
                                       self.fluid_volume, self.aperture[0], self.aperture[1], self.aperture[2],
@@ -468,12 +465,11 @@ class ParticlePhase:
                  self.cells.facet_index, self.hi, self.h, self.box_kind, float(self.settings.restitution_normal),
                  float(self.settings.restitution_tangential))
         self._clear_sums()
-        with slp_vectorized():
-            n_left = _advance(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.density,
-                              parcels.drag, parcels.status, float(dt), self.lo, self.inv_h, self.shape, self.kappa,
-                              self.nodes, self.interior, self.clearance, packs[0], packs[1], packs[2], pack_c, pack_g,
-                              self.drag_id, float(rho_g), float(mu_g), np.asarray(gravity, dtype=float),
-                              stress.parameters(), mode, walls, *self._sums)
+        n_left = _advance(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.density,
+                          parcels.drag, parcels.status, float(dt), self.lo, self.inv_h, self.shape, self.kappa,
+                          self.nodes, self.interior, self.clearance, packs[0], packs[1], packs[2], pack_c, pack_g,
+                          self.drag_id, float(rho_g), float(mu_g), np.asarray(gravity, dtype=float),
+                          stress.parameters(), mode, walls, *self._sums)
         self._advanced = True
         return n_left
 
@@ -497,23 +493,6 @@ class ParticlePhase:
                     seat[(slice(None),) * d + (0 if side == 0 else -1,)] = True
             self._seats[g] = seat
         return _held_packs(packed, seat)
-
-
-@contextmanager
-def slp_vectorized():
-    """Compile the kernels first called inside with LLVM's superword-level (SLP) vectorizer on.
-
-    numba leaves it off (``NUMBA_SLP_VECTORIZE=0``) and reads the setting at each compile, so this
-    turns it on for the parcel kernels alone.  It packs the four values of a node's row (`gather_rows`,
-    `_add_row`) into vector loads and arithmetic: 9.5 % fewer instructions per parcel-step (box, 10⁶
-    parcels, `perf stat`), 5–23 % less time in paired runs of the step (README, throughput); IEEE
-    operations lane by lane, no reassociation, so the results are bit for bit the scalar code's."""
-    saved = numba.config.SLP_VECTORIZE
-    numba.config.SLP_VECTORIZE = 1
-    try:
-        yield
-    finally:
-        numba.config.SLP_VECTORIZE = saved
 
 
 @njit(cache=True, error_model="numpy")

@@ -950,33 +950,3 @@ def test_seeded_volume_matches_fluid_volume_of_a_cut_region(how):
         upper = seed_parcels(cells, geom, lambda x: x[:, 2] > 0, frac, 2e-4, 2500.0, rng=1, **kw)
         assert upper.volume.sum() == pytest.approx(frac * half, rel=1e-2)
         assert np.all(upper.position[:, 2] > 0)
-
-
-
-def test_slp_vectorized_kernels_give_the_scalar_results_bit_for_bit(monkeypatch):
-    """The parcel kernels compile with LLVM's SLP vectorizer (`slp_vectorized`): `gather_rows` compiled so
-    packs a node's four values into vector arithmetic (on x86) and returns the scalar build's numbers
-    exactly; numba's setting is restored afterwards, also after an error."""
-    import platform
-
-    import numba
-
-    from cutcell_pic.interpolate import gather_rows
-    from cutcell_pic.particles import slp_vectorized
-
-    monkeypatch.setattr(numba.config, "SLP_VECTORIZE", 0)
-    rng = np.random.default_rng(3)
-    pack, idx, w = rng.normal(size=(500, 4)), rng.integers(0, 500, 64), rng.random(64)
-    scalar, vector = njit(gather_rows.py_func), njit(gather_rows.py_func)
-    expected = scalar(pack, idx, w, 0, 64)
-    with slp_vectorized():
-        got = vector(pack, idx, w, 0, 64)
-    assert got == expected and got != (0.0, 0.0, 0.0, 0.0)
-    assert numba.config.SLP_VECTORIZE == 0
-    if platform.machine() in ("x86_64", "AMD64"):
-        asm = lambda f: next(iter(f.inspect_asm().values()))
-        assert "mulpd" in asm(vector) and "mulpd" not in asm(scalar)
-    with pytest.raises(ZeroDivisionError):
-        with slp_vectorized():
-            1 / 0
-    assert numba.config.SLP_VECTORIZE == 0
