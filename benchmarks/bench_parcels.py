@@ -122,11 +122,7 @@ def main():
             print(f"{name}: {key.replace('_', ' ')} ∝ parcels^{slope:.2f}")
     if args.quick:
         return
-    os.makedirs(RESULTS, exist_ok=True)
-    with open(os.path.join(RESULTS, "parcels_throughput.csv"), "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_rows("parcels_throughput.csv", rows)
     plot(rows)
 
 
@@ -155,11 +151,16 @@ def count_instructions(counts, cpu, write=True, base_steps=2):
             print(f"{name:7s} {parcels:>9d} parcels  {per[0]:7.0f} instructions and {per[1]:7.0f} cycles per parcel-step "
                   f"({row['instructions_per_cycle']:.2f} per cycle)")
     if write:
-        os.makedirs(RESULTS, exist_ok=True)
-        with open(os.path.join(RESULTS, "parcels_instructions.csv"), "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
+        write_rows("parcels_instructions.csv", rows)
+
+
+def write_rows(name, rows):
+    """The rows (dicts with the same keys) to results/NAME as CSV."""
+    os.makedirs(RESULTS, exist_ok=True)
+    with open(os.path.join(RESULTS, name), "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 def plot(rows):
