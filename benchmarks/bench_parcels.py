@@ -7,11 +7,12 @@ the parcels cost in an MPPIC step except the gas solve, in `MPPIC.step`'s order.
 (geometries/hopper.stl, parcels against cut walls).  One core (NUMBA_NUM_THREADS=1, the process
 pinned to one CPU), after JIT warm-up, parcels sorted by cell once before timing; the gas is at
 rest with hydrostatic pressure.  Wall-clock and CPU (process) seconds are both recorded: on a
-shared machine the CPU time is the steadier of the two.
+shared machine the CPU time is the steadier of the two.  ``--threads K`` runs the parcel kernels on
+K threads (`ParticlePhase`), the process pinned to K CPUs; its CPU time is the sum over them.
 
-    python benchmarks/bench_parcels.py [--quick] [--cpu N] [--instructions]
+    python benchmarks/bench_parcels.py [--quick] [--cpu N] [--threads K] [--instructions]
 
-Writes benchmarks/results/parcels_throughput.csv and .png; prints the table and the fitted
+Writes benchmarks/results/parcels_throughput.csv (parcels_throughput_threadsK.csv for K > 1) and .png; prints the table and the fitted
 exponent of time per step against parcel count.  ``--instructions`` instead counts the instructions
 and cycles per parcel-step with Linux `perf stat` (two runs per case, k and k + K steps, the
 difference over K: the set-up cancels), into parcels_instructions.csv: on a shared machine whose
@@ -54,14 +55,15 @@ def scene(name):
     return geom, grid, cp.cut_cells(grid, geom), region
 
 
-def measure(name, n_parcels, steps):
+def measure(name, n_parcels, steps, threads=1):
     geom, grid, cells, region = scene(name)
     rng = np.random.default_rng(0)
     fluid_cells = float(cells.volume_fraction.sum())
     parcels = cp.seed_parcels(cells, geom, region, 0.4, 1e-3, 2500.0, parcels_per_cell=n_parcels / (fluid_cells / 2),
                               rng=rng, velocity=(0.0, 0.0, -0.1))
     parcels.velocity += rng.normal(0, 0.05, parcels.velocity.shape)
-    phase = cp.ParticlePhase(cells, geom, cp.ParticleSettings(drag_law="gidaspow", stress=cp.StressModel("garg")))
+    phase = cp.ParticlePhase(cells, geom, cp.ParticleSettings(drag_law="gidaspow", stress=cp.StressModel("garg")),
+                             threads=threads)
     u = [np.zeros(a.shape) for a in cells.area_fraction]
     p = -1.2 * 9.81 * grid.cell_center_points()[..., 2]
     parcels.sort_by_cell(grid)
@@ -90,11 +92,16 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="10³–10⁴ parcels, a few steps (smoke test)")
     ap.add_argument("--cpu", type=int, default=None, help="the CPU to pin to (default: the last one allowed)")
+    ap.add_argument("--threads", type=int, default=1, help="parcel kernel threads (pinned to that many CPUs)")
     ap.add_argument("--instructions", action="store_true", help="instructions and cycles per parcel-step (perf stat)")
     ap.add_argument("--case", nargs=3, metavar=("SCENE", "PARCELS", "STEPS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
-    cpu = args.cpu if args.cpu is not None else max(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {cpu})
+    allowed = sorted(os.sched_getaffinity(0))
+    cpu = args.cpu if args.cpu is not None else allowed[-1]
+    if args.threads > len(allowed):
+        sys.exit(f"--threads {args.threads}: only {len(allowed)} CPUs allowed")
+    pinned = {cpu} if args.threads == 1 else set(allowed[-args.threads:])
+    os.sched_setaffinity(0, pinned)
     if args.case:  # one measurement, for `count_instructions`' perf stat
         print(measure(args.case[0], int(args.case[1]), int(args.case[2]))["parcels"])
         return
@@ -106,10 +113,10 @@ def main():
     for name in ("box", "hopper"):
         for n in counts:
             steps = max(3, min(50, int(2e6 / n)))
-            row = measure(name, n, steps)
+            row = measure(name, n, steps, args.threads)
             row.update({"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
-                        "pinned_cpu": cpu,
-                        "numba_threads": os.environ["NUMBA_NUM_THREADS"], "date": datetime.date.today().isoformat()})
+                        "pinned_cpu": " ".join(map(str, sorted(pinned))), "threads": args.threads,
+                        "date": datetime.date.today().isoformat()})
             rows.append(row)
             print(f"{name:7s} {row['parcels']:>9d} parcels  {row['parcel_steps_per_second']:.3g} parcel-steps/s wall, "
                   f"{row['parcel_steps_per_cpu_second']:.3g} per CPU second  "
@@ -122,8 +129,9 @@ def main():
             print(f"{name}: {key.replace('_', ' ')} ∝ parcels^{slope:.2f}")
     if args.quick:
         return
-    write_rows("parcels_throughput.csv", rows)
-    plot(rows)
+    suffix = "" if args.threads == 1 else f"_threads{args.threads}"
+    write_rows(f"parcels_throughput{suffix}.csv", rows)
+    plot()
 
 
 def count_instructions(counts, cpu, write=True, base_steps=2):
@@ -163,26 +171,36 @@ def write_rows(name, rows):
         writer.writerows(rows)
 
 
-def plot(rows):
-    """Throughput against parcel count (CPU and wall-clock seconds), to results/parcels_throughput.png."""
+def plot():
+    """Throughput against parcel count from the CSVs in results/ (one thread: CPU and wall-clock
+    seconds; K threads: wall clock), to results/parcels_throughput.png."""
+    import glob
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for name in ("box", "hopper"):
-        sel = [r for r in rows if r["scene"] == name]
-        parcels = [float(r["parcels"]) for r in sel]
-        line, = ax.loglog(parcels, [float(r["parcel_steps_per_cpu_second"]) for r in sel], "o-",
-                          label=f"{name} (CPU time)")
-        ax.loglog(parcels, [float(r["parcel_steps_per_second"]) for r in sel], "s:", color=line.get_color(),
-                  label=f"{name} (wall clock)")
-    ax.axhline(1e7, color="grey", ls="--", label="target 10⁷")
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for path in sorted(glob.glob(os.path.join(RESULTS, "parcels_throughput*.csv"))):
+        with open(path) as f:
+            rows = list(csv.DictReader(f))
+        threads = int(rows[0].get("threads") or 1)
+        for name, colour in (("box", "C0"), ("hopper", "C1")):
+            sel = [r for r in rows if r["scene"] == name]
+            parcels = [float(r["parcels"]) for r in sel]
+            wall = [float(r["parcel_steps_per_second"]) for r in sel]
+            if threads == 1:
+                ax.loglog(parcels, [float(r["parcel_steps_per_cpu_second"]) for r in sel], "o-", color=colour,
+                          label=f"{name}, one thread (CPU time)")
+                ax.loglog(parcels, wall, "s:", color=colour, label=f"{name}, one thread (wall clock)")
+            else:
+                ax.loglog(parcels, wall, "^--", color=colour, label=f"{name}, {threads} threads on {threads} cores (wall)")
+    ax.axhline(1e7, color="grey", ls="--", label="target 10⁷ (one core)")
     ax.set_xlabel("parcels")
-    ax.set_ylabel("parcel-steps per second (one core)")
+    ax.set_ylabel("parcel-steps per second")
     ax.set_title("particle phase: deposit, drag, stress, move, walls")
-    ax.legend()
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(os.path.join(RESULTS, "parcels_throughput.png"), dpi=120)
 

@@ -3,7 +3,7 @@
     cutcell-pic show GEOMETRY --shape NX NY NZ --out FILE.png [--scale S] [--fluid inside|outside]
                      [--mesh-size H] [--lo X Y Z --hi X Y Z] [--pad FRAC] [--slice-axis x|y|z]
 
-    cutcell-pic run examples/NAME.py [--t-end T] [--out DIR] [--restart CHECKPOINT] [--set NAME=VALUE ...] [--seed N]
+    cutcell-pic run examples/NAME.py [--t-end T] [--out DIR] [--restart CHECKPOINT] [--set NAME=VALUE ...] [--seed N] [--threads N]
 
 ``run`` loads a scene script (it defines ``scene``, or ``build(**options)`` taking the ``--set``
 values) and runs it (see `cutcell_pic.simulation`); ``python examples/NAME.py`` does the same.
@@ -70,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="option passed to the script's build() (numbers are converted), e.g. --set refine=2")
     run.add_argument("--seed", type=int, default=None, metavar="N",
                      help="random seed of the parcels' seeding and injection (the scene's seed; default its own)")
+    run.add_argument("--threads", type=int, default=1, metavar="N",
+                     help="run the parcel kernels on N threads (default 1; the deposited sums then differ by "
+                          "round-off, and a restart continues bit for bit with the same N)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
     return parser
@@ -117,7 +120,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     scene = load_scene(args.script, parse_options(args.set))
     if args.seed is not None:  # an ensemble of runs: the same scene with other random numbers
         scene = dataclasses.replace(scene, seed=args.seed)
-    sim = Simulation(scene, args.out, progress=False if args.no_progress else None)
+    sim = Simulation(scene, args.out, progress=False if args.no_progress else None, threads=args.threads)
     summary = sim.run(t_end=args.t_end, restart=args.restart)
     print(f"{scene.name}: reached t = {summary['time']:.4g} s in {summary['steps']} steps, wall {summary['wall_time']:.1f} s")
     if summary.get("bed_weight_per_area"):

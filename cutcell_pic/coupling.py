@@ -20,6 +20,9 @@ from .gas import GasSolver, GasState
 from .particles import Parcels, ParticlePhase
 
 MIN_GAS_FRACTION = 0.05  # the gas sees at least this much room; the solids' own fraction is kept exactly
+# a cell full of solids (no gas left) to round-off: a cut cell the parcels overfill passes its excess
+# to its neighbours up to ε_s = 1 and ends at 1 ± round-off of what it held (1 + 1e-12 after 1,500)
+FULL = 1.0 - 1e-9
 
 
 class CouplingError(CutCellPicError, RuntimeError):
@@ -52,11 +55,11 @@ class MPPIC:
         """Gas state whose ε_g already holds the parcels, so the first step sees no sudden ∂ε_g/∂t.
         Raises `CouplingError` when the seeded parcels already overfill a cell (too few of them)."""
         eps_s = self.deposit()[0]
-        if eps_s.size and eps_s.max() > 1.0:  # nothing has moved yet: the parcels are too heavy for the cells
+        if eps_s.size and eps_s.max() >= FULL:  # nothing has moved yet: the parcels are too heavy for the cells
             where = tuple(int(v) for v in np.unravel_index(np.argmax(eps_s), eps_s.shape))
             cell_volume = float(self.particles.cells.fluid_volume[where])
             raise CouplingError(
-                f"solids fraction {eps_s.max():.3g} > 1 in cell {where} before the first step: the seeded parcels "
+                f"solids fraction {eps_s.max():.3g} ≥ 1 in cell {where} before the first step: the seeded parcels "
                 f"are too few for the grid (a parcel holds {float(np.max(self.parcels.volume)):.3g} m^3 of solids, "
                 f"that cell {cell_volume:.3g} m^3 of fluid); seed more parcels per cell (at least ~3 per bed cell)")
         return self.gas.initial_state(eps_g=np.clip(1.0 - eps_s, MIN_GAS_FRACTION, 1.0), **kwargs)
@@ -70,11 +73,12 @@ class MPPIC:
         return self.fields
 
     def step(self, state: GasState, dt: float) -> dict:
-        """Advance gas and parcels by ``dt``; raises `CouplingError` when a cell is overfilled (ε_s > 1)."""
+        """Advance gas and parcels by ``dt``; raises `CouplingError` when a cell is full of solids (ε_s ≥ 1
+        to round-off: `FULL`)."""
         eps_s, v_s, beta, v_face = self.fields if self.fields is not None else self.deposit()
-        if eps_s.size and eps_s.max() > 1.0:
+        if eps_s.size and eps_s.max() >= FULL:
             where = tuple(int(v) for v in np.unravel_index(np.argmax(eps_s), eps_s.shape))
-            raise CouplingError(f"solids fraction {eps_s.max():.3g} > 1 in cell {where} at t = {state.time:.6g} s: "
+            raise CouplingError(f"solids fraction {eps_s.max():.3g} ≥ 1 in cell {where} at t = {state.time:.6g} s: "
                                 f"the solid-stress model did not hold the packing (the run blew up)")
         eps_g = np.clip(1.0 - eps_s, MIN_GAS_FRACTION, 1.0)
         info = self.gas.step(state, dt, eps_g=eps_g, beta=beta, v_s=v_face, eps_dt=self.eps_dt)

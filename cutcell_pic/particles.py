@@ -13,10 +13,15 @@ u_g, ∇p, ε_g, v_s and the stress gradient come from the grid by `interpolate`
 `deposit` sends parcel volume, momentum and drag back with the same weights.  `advance` scatters
 each parcel at its new position as it moves it, so the deposition after a step
 (``deposit(parcels, appended=k)``) needs no second pass over the parcels.
+
+``ParticlePhase(..., threads=K)`` runs both passes on K threads, each over one contiguous range of
+the parcels into sums of its own, added in thread order: each parcel moves as on one thread, bit
+for bit; the deposited sums differ from one thread's by round-off where two ranges meet.
 """
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -271,7 +276,12 @@ class ParticleSettings:
 class ParticlePhase:
     """The parcel step on a cut-cell grid: deposition, interpolation, drag, stress, walls."""
 
-    def __init__(self, cells: CutCells, geom, settings: ParticleSettings = ParticleSettings(), periodic=()):
+    def __init__(self, cells: CutCells, geom, settings: ParticleSettings = ParticleSettings(), periodic=(),
+                 threads: int = 1):
+        if int(threads) != threads or threads < 1:
+            raise ValueError(f"threads must be a whole number of at least 1, not {threads!r}")
+        self.threads = int(threads)
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self.cells = cells
         self.geom = geom
         self.grid = grid = cells.grid
@@ -291,9 +301,11 @@ class ParticlePhase:
         self.everywhere = np.ones(self.kappa.shape, dtype=np.bool_)  # case 1a unrestricted (or not used)
         self._seats = {}  # gravity → the cells a pack can rest on (`wall_supported_packs`)
         nx, ny, nz = grid.shape
-        # Σ w V_p, Σ w V_p v_p per cell and Σ w β̃ V_p, Σ w β̃ V_p v_p,d per d-face, filled by `advance` or `deposit`
-        self._sums = (np.zeros((nx * ny * nz, 4)), (np.zeros(((nx + 1) * ny * nz, 2)), np.zeros((nx * (ny + 1) * nz, 2)),
-                                                    np.zeros((nx * ny * (nz + 1), 2))))
+        # Σ w V_p, Σ w V_p v_p per cell and Σ w β̃ V_p, Σ w β̃ V_p v_p,d per d-face, filled by `advance` or
+        # `deposit`: one set per thread
+        self._sums = [(np.zeros((nx * ny * nz, 4)), (np.zeros(((nx + 1) * ny * nz, 2)),
+                                                     np.zeros((nx * (ny + 1) * nz, 2)), np.zeros((nx * ny * (nz + 1), 2))))
+                      for _ in range(self.threads)]
         self._advanced = False  # the sums hold the parcels the last advance moved
         # what `advance` reads per node: u_d and the stress gradients per d-face; ε_s, v_s and ∇p per cell
         # (the ∇p pack's fourth column stays zero: it only pads a row to 32 bytes)
@@ -408,19 +420,22 @@ class ParticlePhase:
 
         ``appended``: None scatters every parcel.  A count k takes the sums of the last `advance`,
         which scattered the parcels it moved at their new positions, and adds the last k parcels
-        (appended since, e.g. by `inject`): the same fields, bit for bit, as ``deposit(parcels)``.
+        (appended since, e.g. by `inject`) with the last thread's sums: on one thread the same fields,
+        bit for bit, as ``deposit(parcels)``; on K threads the same to round-off where ranges meet (the
+        ranges of ``deposit(parcels)`` split the parcels as they are now, those of the advance split
+        them as they were).
         """
+        if appended is not None and not self._advanced:
+            raise ParcelError("deposit(parcels, appended) completes the sums of an advance, but none is pending")
+        grid = (self.lo, self.inv_h, self.shape, self.nodes, self.interior)
         if appended is None:
             self._clear_sums()
-            first = 0
-        elif self._advanced:
-            first = len(parcels) - appended
-        else:
-            raise ParcelError("deposit(parcels, appended) completes the sums of an advance, but none is pending")
+            self._over_ranges(parcels, lambda part, sums: _deposit(*part[:4], *part[5:], 0, *grid, *sums))
+        else:  # the appended parcels go with the last thread's range, after the parcels it moved
+            _deposit(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.drag,
+                     parcels.status, len(parcels) - appended, *grid, *self._sums[-1])
         self._advanced = False
-        cell_sums, face_sums = self._sums
-        _deposit(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.drag, parcels.status,
-                 first, self.lo, self.inv_h, self.shape, self.nodes, self.interior, cell_sums, face_sums)
+        cell_sums, face_sums = self._summed()
         eps_s, v_s = _group_average(cell_sums, self.target, self.group_fluid, *self.groups)
         eps_s, v_s = _spread_overfull(eps_s.reshape(self.kappa.shape), v_s.reshape(self.kappa.shape + (3,)), self.kappa,
                                       self.fluid_volume, self.aperture[0], self.aperture[1], self.aperture[2],
@@ -433,8 +448,34 @@ class ParticlePhase:
         return eps_s, v_s, beta, beta_vs
 
     def _clear_sums(self):
-        for sums in (self._sums[0], *self._sums[1]):
-            sums.fill(0.0)
+        for cell_sums, face_sums in self._sums:
+            for sums in (cell_sums, *face_sums):
+                sums.fill(0.0)
+
+    def _summed(self):
+        """The threads' sums added, in thread order, into the first set (returned)."""
+        cell_sums, face_sums = self._sums[0]
+        for more_cells, more_faces in self._sums[1:]:
+            cell_sums += more_cells
+            for sums, more in zip(face_sums, more_faces):
+                sums += more
+        return cell_sums, face_sums
+
+    def _over_ranges(self, parcels: Parcels, kernel) -> list:
+        """kernel(arrays, sums) per thread, over its contiguous range of the parcels, with arrays its
+        views of (position, velocity, weight, diameter, density, drag, status), the kernels' order, and
+        sums its own."""
+        n = len(parcels)
+        arrays = (parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.density, parcels.drag,
+                  parcels.status)
+
+        def run(k):
+            lo, hi = n * k // self.threads, n * (k + 1) // self.threads
+            return kernel(tuple(a[lo:hi] for a in arrays), self._sums[k])
+
+        if self._pool is None:
+            return [run(0)]
+        return list(self._pool.map(run, range(self.threads)))
 
     def advance(self, parcels: Parcels, dt: float, u_gas, p_gas, eps_s, v_s, rho_g: float, mu_g: float,
                 gravity) -> int:
@@ -464,14 +505,13 @@ class ParticlePhase:
         walls = (self.geom.triangles, self.geom.normals, self.outlet_facet, self.cells.facet_ptr,
                  self.cells.facet_index, self.hi, self.h, self.box_kind, float(self.settings.restitution_normal),
                  float(self.settings.restitution_tangential))
+        fields = (float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.nodes, self.interior, self.clearance,
+                  packs[0], packs[1], packs[2], pack_c, pack_g, self.drag_id, float(rho_g), float(mu_g),
+                  np.asarray(gravity, dtype=float), stress.parameters(), mode, walls)
         self._clear_sums()
-        n_left = _advance(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.density,
-                          parcels.drag, parcels.status, float(dt), self.lo, self.inv_h, self.shape, self.kappa,
-                          self.nodes, self.interior, self.clearance, packs[0], packs[1], packs[2], pack_c, pack_g,
-                          self.drag_id, float(rho_g), float(mu_g), np.asarray(gravity, dtype=float),
-                          stress.parameters(), mode, walls, *self._sums)
+        left = self._over_ranges(parcels, lambda part, sums: _advance(*part, *fields, *sums))
         self._advanced = True
-        return n_left
+        return sum(left)
 
     def wall_supported_packs(self, packed: np.ndarray, gravity) -> np.ndarray:
         """Cells in, or next to (26-neighbours), a pack that rests on a wall: a 26-connected group of
@@ -734,8 +774,10 @@ def _face_fields(face_sums, inv_face_volume, faces, shares, group_id, fraction, 
 def _spread_overfull(eps_s, v_s, kappa, fluid_volume, ax, ay, az, face_areas, limit):
     """Move the solids volume above ``limit`` out of overfull cut cells, with its momentum, into
     their open neighbours (in proportion to the open face areas, up to the room the neighbours
-    have); conservative in volume and momentum.  Cells are visited in C order, each passing on
-    what it holds by then.  Works in place: returns (ε_s, v_s), the inputs themselves.
+    have: what a full neighbour cannot take goes to the others in a further round, so a neighbour
+    left at the limit ± round-off does not decide how much stays); conservative in volume and
+    momentum.  Cells are visited in C order, each passing on what it holds by then.  Works in
+    place: returns (ε_s, v_s), the inputs themselves.
 
     Every fluid cell's ε_s and v_s go through volume and momentum, ε_s ← (ε_s V) / V, as the
     spreading takes them (the same values, bit for bit, as a pass over volume and momentum
@@ -774,40 +816,55 @@ def _spread_overfull(eps_s, v_s, kappa, fluid_volume, ax, ay, az, face_areas, li
                     v_s[a, b, c, d] = cell_vol * v_s[a, b, c, d]
     vol, mom = eps_s, v_s  # at the touched cells
     nb = np.empty((6, 3), dtype=np.int64)
+    slot = np.empty(6, dtype=np.int64)
     share = np.empty(6)
     for o in range(n_over):
         i, j, k = over[o, 0], over[o, 1], over[o, 2]
         excess = vol[i, j, k] - limit * fluid_volume[i, j, k]
-        count = 0
-        total = 0.0
-        for d in range(3):
-            for side in range(2):
-                a, b, c = i, j, k
-                if d == 0:
-                    a += 2 * side - 1
-                    open_area = ax[i + side, j, k]
-                elif d == 1:
-                    b += 2 * side - 1
-                    open_area = ay[i, j + side, k]
-                else:
-                    c += 2 * side - 1
-                    open_area = az[i, j, k + side]
-                if a < 0 or b < 0 or c < 0 or a >= nx or b >= ny or c >= nz:
-                    continue
-                area = open_area * face_areas[d]
-                if area > 0 and limit * fluid_volume[a, b, c] - vol[a, b, c] > 0:
-                    nb[count, 0], nb[count, 1], nb[count, 2] = a, b, c
-                    share[count] = area
-                    total += area
-                    count += 1
-        for p in range(count):
-            a, b, c = nb[p, 0], nb[p, 1], nb[p, 2]
-            moved = min(excess * (share[p] / total), limit * fluid_volume[a, b, c] - vol[a, b, c])
-            vol[a, b, c] += moved
-            vol[i, j, k] -= moved
+        full = 0  # bit 2d + side: that neighbour was filled in an earlier round
+        for _ in range(7):  # each round but the last fills another neighbour
+            count = 0
+            total = 0.0
             for d in range(3):
-                mom[a, b, c, d] += moved * v_over[o, d]
-                mom[i, j, k, d] -= moved * v_over[o, d]
+                for side in range(2):
+                    a, b, c = i, j, k
+                    if d == 0:
+                        a += 2 * side - 1
+                        open_area = ax[i + side, j, k]
+                    elif d == 1:
+                        b += 2 * side - 1
+                        open_area = ay[i, j + side, k]
+                    else:
+                        c += 2 * side - 1
+                        open_area = az[i, j, k + side]
+                    if a < 0 or b < 0 or c < 0 or a >= nx or b >= ny or c >= nz or (full >> (2 * d + side)) & 1:
+                        continue
+                    area = open_area * face_areas[d]
+                    if area > 0 and limit * fluid_volume[a, b, c] - vol[a, b, c] > 0:
+                        nb[count, 0], nb[count, 1], nb[count, 2] = a, b, c
+                        slot[count] = 2 * d + side
+                        share[count] = area
+                        total += area
+                        count += 1
+            filled = False
+            left = excess
+            for p in range(count):
+                a, b, c = nb[p, 0], nb[p, 1], nb[p, 2]
+                room = limit * fluid_volume[a, b, c] - vol[a, b, c]
+                moved = excess * (share[p] / total)
+                if moved >= room:
+                    moved = room
+                    filled = True
+                    full |= 1 << slot[p]
+                vol[a, b, c] += moved
+                vol[i, j, k] -= moved
+                left -= moved
+                for d in range(3):
+                    mom[a, b, c, d] += moved * v_over[o, d]
+                    mom[i, j, k, d] -= moved * v_over[o, d]
+            if not filled:
+                break
+            excess = left
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
@@ -824,7 +881,7 @@ def _spread_overfull(eps_s, v_s, kappa, fluid_volume, ax, ay, az, face_areas, li
     return eps_s, v_s
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def _deposit(position, velocity, weight, diameter, drag, status, first, lo, inv_h, shape, nodes, interior, cell_sums,
              face_sums):
     """Add the active parcels from index ``first`` on to the sums with their interpolation weights
@@ -905,7 +962,7 @@ def _scatter_rows(sums, idx, w, base, m, amount, v):
         _add_row(sums, idx[q], w[q] * amount, v)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo, inv_h, shape, kappa, nodes,
              interior, clearance, pack_x, pack_y, pack_z, pack_c, pack_g, drag_id, rho_g, mu_g, gravity, stress_params,
              mode, walls, cell_sums, face_sums):

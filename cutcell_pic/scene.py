@@ -106,8 +106,9 @@ class Scene:
         if self.cut_cells not in ("exact", "staircase"):
             raise ValueError(f"cut_cells must be 'exact' or 'staircase', not {self.cut_cells!r}")
 
-    def build(self):
-        """(cells, gas solver, MPPIC or None, parcels or None), checking the scene as a user would want."""
+    def build(self, threads: int = 1):
+        """(cells, gas solver, MPPIC or None, parcels or None), checking the scene as a user would want;
+        the parcel kernels run on ``threads`` threads (`ParticlePhase`)."""
         geom = self.geometry if self.geometry is not None else empty_geometry()
         boundaries, settings = self.boundaries, self.particles
         if self.cut_cells == "staircase" and geom.n_facets:
@@ -127,7 +128,7 @@ class Scene:
                                parcels_per_cell=s.parcels_per_cell, n_parcels=s.parcels,
                                rng=np.random.default_rng(self.seed), velocity=s.velocity,
                                eps_cp=self.particles.stress.eps_cp)
-        phase = ParticlePhase(cells, geom, settings, periodic=self.periodic)
+        phase = ParticlePhase(cells, geom, settings, periodic=self.periodic, threads=threads)
         for inlet in self.particles.inlets:
             if inlet.face is None:
                 continue

@@ -7,7 +7,8 @@ time-averaged pressure drop and mean solids outflow rate [kg/s] over the second 
 scene's reference numbers, wall time, throughput, status), a VTK series
 (``series.pvd``), PNG snapshots, ``pressure_drop.png`` and ``checkpoint.npz`` (written
 atomically: a failed run keeps its last good one).  ``run(restart=path)`` continues a checkpoint
-exactly: the same steps, the same random numbers, the same results as an uninterrupted run.
+exactly: the same steps, the same random numbers, the same results as an uninterrupted run (on
+the same number of ``threads`` for the parcels, which sets where their sums are split).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import json
 import os
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -37,11 +39,12 @@ class SimulationError(CutCellPicError, RuntimeError):
 class Simulation:
     """Runs one `Scene` and writes its outputs into ``out_dir``."""
 
-    def __init__(self, scene, out_dir: str | None = None, progress: bool | None = None):
+    def __init__(self, scene, out_dir: str | None = None, progress: bool | None = None, threads: int = 1):
         self.scene = scene
         self.out_dir = out_dir or os.path.join("out", scene.name)
         self.progress = sys.stderr.isatty() if progress is None else progress
-        self.cells, self.gas, self.mppic, self.parcels = scene.build()
+        self.threads = threads
+        self.cells, self.gas, self.mppic, self.parcels = scene.build(threads=threads)
         self.state = self.mppic.initial_state() if self.mppic else self.gas.initial_state()
         self.tap_weights, self.tap_head = scene.pressure_drop_weights(self.cells)
         self.mass_out = 0.0
@@ -179,7 +182,7 @@ class Simulation:
             "solids": None if s.solids is None else {
                 "diameter": s.solids.diameter, "density": s.solids.density, "solids_fraction": s.solids.solids_fraction,
                 "drag_law": s.particles.drag_law, "stress": dataclasses.asdict(s.particles.stress)},
-            "seed": s.seed, "time": self.state.time, "steps": self.state.n_steps, "wall_time": wall,
+            "seed": s.seed, "threads": self.threads, "time": self.state.time, "steps": self.state.n_steps, "wall_time": wall,
             "parcels": len(self.parcels) if self.parcels is not None else 0,
             "bed_weight_per_area": weight, "time_averaged_pressure_drop": dp_avg,
             "pressure_drop_over_bed_weight": (dp_avg / weight) if (weight and dp_avg is not None) else None,
@@ -203,6 +206,8 @@ class Simulation:
             data["rng_state"] = np.array(json.dumps(self.mppic.rng.bit_generator.state))
             data["inlet_carry"] = self.mppic.particles._inlet_carry
             data["eps_dt"] = np.nan if self.mppic.eps_dt is None else self.mppic.eps_dt
+            data["threads"] = self.threads
+            self.mppic.deposit()  # a restarted run deposits its parcels afresh, split as they are now: so does this one
         path = os.path.join(self.out_dir, "checkpoint.npz")
         tmp = path + ".tmp.npz"
         np.savez(tmp, **data)
@@ -227,6 +232,10 @@ class Simulation:
                 self.mppic.particles._inlet_carry = data["inlet_carry"].copy()
                 eps_dt = float(data["eps_dt"])
                 self.mppic.eps_dt = None if np.isnan(eps_dt) else eps_dt
+                saved = int(data["threads"]) if "threads" in data else 1
+                if saved != self.threads:
+                    warnings.warn(f"{path} was written by a run on {saved} parcel threads, this one has {self.threads}: "
+                                  f"it continues the run to round-off, not bit for bit")
                 self.mppic.deposit()
         self.gas.reset_factorizations()
 

@@ -368,11 +368,15 @@ CASES = [("sphere", 0.5), ("sphere", 0.0), ("cylinder", 0.5), ("cylinder", 0.0)]
 @pytest.mark.parametrize("name,threshold", CASES)
 def test_deposit_conserves_volume(name, threshold):
     """12 000 parcels at ε_s ≈ 0.3 in a shell about a cell deep at the wall (cut cells, small cells merged or not):
-    Σ_cells ε_s κV is compared with Σ V_p (1e-12 relative), and ε_s is 0 in every covered cell (κ = 0)."""
+    Σ_cells ε_s κV is compared with Σ V_p (1e-12 relative), ε_s is 0 in every covered cell (κ = 0),
+    and no cell is left overfull: unmerged slivers (κ ~ 1e-6) receive up to ~1,500 times their
+    volume, and one whose neighbour fills up passes the rest to its other neighbours (a single
+    pass left one at ε_s = 1,582 in the rotated cylinder)."""
     geom, cells, parcels = dense_wall_parcels(name, threshold)
     eps_s, v_s, _, _ = ParticlePhase(cells, geom).deposit(parcels)
     total = float((eps_s * cells.fluid_volume).sum())
     assert total == pytest.approx(parcels.volume.sum(), rel=1e-12)
+    assert eps_s.max() <= 1.0 + 1e-9
     assert np.all(eps_s[cells.volume_fraction == 0] == 0)
     assert np.all(v_s[cells.volume_fraction == 0] == 0)
     assert eps_s.min() >= 0
@@ -427,6 +431,43 @@ def test_advance_deposits_what_a_full_deposit_gives(name, threshold):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ParcelError, match="none is pending"):
         phase.deposit(parcels, appended=0)
+
+
+@pytest.mark.parametrize("name,threshold", [("sphere", 0.5), ("cylinder", 0.0)])
+def test_threads_move_each_parcel_as_one_thread_and_deposit_the_same_to_round_off(name, threshold):
+    """``ParticlePhase(threads=3)``: each thread moves a contiguous range of the parcels and scatters
+    them into sums of its own, added in thread order.  One advance next to the wall (Garg's rules,
+    wall bounces) from the same fields: every parcel ends as on one thread, bit for bit.  The fields
+    deposited before it and after it (with 50 parcels appended, as an inlet adds them) agree with
+    one thread's to 1e-13 of each field's largest value, as volume (ε_s κV, ε_s κV v_s) per cell
+    and as β V_f, β v_s V_f per face (the ranges' sums differ only in the order of the additions where
+    the ranges meet; the fractions of the unmerged slivers, κ ~ 1e-6, would magnify that) and
+    conserve volume to 1e-12."""
+    geom, cells, parcels = dense_wall_parcels(name, threshold)
+    eps_s, v_s, _, _ = ParticlePhase(cells, geom).deposit(parcels)
+    u, p, _, _ = zero_gas(cells)
+    runs = []
+    for threads in (1, 3):
+        geom, cells, parcels = dense_wall_parcels(name, threshold)
+        phase = ParticlePhase(cells, geom, ParticleSettings(stress=StressModel("garg")), threads=threads)
+        before = phase.deposit(parcels)[0] * cells.fluid_volume
+        assert np.abs(before - eps_s * cells.fluid_volume).max() <= 1e-13 * before.max()
+        phase.advance(parcels, 2e-4, u, p, eps_s, v_s, RHO_G, MU_AIR, (0.0, 0.0, -G))
+        extra = Parcels(parcels.position[:50].copy(), -parcels.velocity[:50], parcels.diameter[:50],
+                        parcels.density[:50], parcels.weight[:50])
+        for field in ("position", "velocity", "diameter", "density", "weight", "status", "drag"):
+            setattr(parcels, field, np.concatenate([getattr(parcels, field), getattr(extra, field)]))
+        runs.append((parcels, phase.deposit(parcels, appended=50)))
+    (one, fields_one), (three, fields_three) = runs
+    for field in ("position", "velocity", "status", "drag"):
+        np.testing.assert_array_equal(getattr(three, field), getattr(one, field))
+    volumes = (cells.fluid_volume, cells.fluid_volume[..., None], *phase.face_volume, *phase.face_volume)
+    for a, b, v in zip((fields_three[0], fields_three[1], *fields_three[2], *fields_three[3]),
+                       (fields_one[0], fields_one[1], *fields_one[2], *fields_one[3]), volumes):
+        assert np.abs((a - b) * v).max() <= 1e-13 * np.abs(b * v).max()
+    assert float((fields_three[0] * cells.fluid_volume).sum()) == pytest.approx(three.volume.sum(), rel=1e-12)
+    with pytest.raises(ValueError, match="threads must be"):
+        ParticlePhase(cells, geom, threads=0)
 
 
 def test_case_1a_acts_only_in_packs_held_by_a_wall():

@@ -51,18 +51,27 @@ def test_run_writes_monitors_summary_vtk_and_pictures(tmp_path):
         assert img.std() > 0.05
 
 
-def test_restart_continues_exactly(tmp_path):
-    whole = cp.Simulation(small_bed(), str(tmp_path / "whole"), progress=False)
+@pytest.mark.parametrize("threads", [1, 2])
+def test_restart_continues_exactly(tmp_path, threads):
+    """Also on two parcel threads, whose deposited sums split where the parcels are split: the run
+    deposits afresh when it writes a checkpoint, as the restarted run does.  Restarting on another
+    number of threads warns that it continues to round-off only."""
+    whole = cp.Simulation(small_bed(), str(tmp_path / "whole"), progress=False, threads=threads)
     whole.run()
-    first = cp.Simulation(small_bed(), str(tmp_path / "split"), progress=False)
+    first = cp.Simulation(small_bed(), str(tmp_path / "split"), progress=False, threads=threads)
     first.run(t_end=0.01)
-    second = cp.Simulation(small_bed(), str(tmp_path / "split"), progress=False)
+    second = cp.Simulation(small_bed(), str(tmp_path / "split"), progress=False, threads=threads)
     second.run(restart=str(tmp_path / "split" / "checkpoint.npz"))
     assert second.state.time == whole.state.time and second.state.n_steps == whole.state.n_steps
     np.testing.assert_array_equal(second.parcels.position, whole.parcels.position)
     np.testing.assert_array_equal(second.state.p, whole.state.p)
     for a, b in zip(second.state.u, whole.state.u):
         np.testing.assert_array_equal(a, b)
+    assert json.loads((tmp_path / "split" / "summary.json").read_text())["threads"] == threads
+    if threads > 1:
+        other = cp.Simulation(small_bed(), str(tmp_path / "other"), progress=False)
+        with pytest.warns(UserWarning, match="2 parcel threads, this one has 1: it continues the run to round-off"):
+            other._load_checkpoint(str(tmp_path / "split" / "checkpoint.npz"))
 
 
 def test_bad_input_is_a_clear_error(tmp_path, capsys):
