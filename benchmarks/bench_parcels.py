@@ -9,10 +9,13 @@ pinned to one CPU), after JIT warm-up, parcels sorted by cell once before timing
 rest with hydrostatic pressure.  Wall-clock and CPU (process) seconds are both recorded: on a
 shared machine the CPU time is the steadier of the two.  ``--threads K`` runs the parcel kernels on
 K threads (`ParticlePhase`), the process pinned to K CPUs; its CPU time is the sum over them.
+The grid is 32 × 32 × 64 cells at every parcel count (0.3 / 3 / 30 parcels per filled cell);
+``--per-cell P`` instead scales it, m × m × 2m cells with m = (parcels / P)^⅓, so that every count
+runs at about P parcels per filled cell, as a scene would (m = 32 at 10⁶ and P = 30).
 
-    python benchmarks/bench_parcels.py [--quick] [--cpu N] [--threads K] [--instructions]
+    python benchmarks/bench_parcels.py [--quick] [--cpu N] [--threads K] [--per-cell P] [--instructions]
 
-Writes benchmarks/results/parcels_throughput.csv (parcels_throughput_threadsK.csv for K > 1) and .png; prints the table and the fitted
+Writes benchmarks/results/parcels_throughput.csv (with _threadsK for K > 1, _per_cellP for --per-cell) and .png; prints the table and the fitted
 exponent of time per step against parcel count.  ``--instructions`` instead counts the instructions
 and cycles per parcel-step with Linux `perf stat` (two runs per case, k and k + K steps, the
 difference over K: the set-up cancels), into parcels_instructions.csv: on a shared machine whose
@@ -42,21 +45,21 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
 
 
-def scene(name):
+def scene(name, shape=(32, 32, 64)):
     if name == "box":
         geom = cp.empty_geometry()
-        grid = cp.Grid((0, 0, 0), (0.2, 0.2, 0.4), (32, 32, 64))
+        grid = cp.Grid((0, 0, 0), (0.2, 0.2, 0.4), shape)
         region = ((0, 0, 0), (0.2, 0.2, 0.2))
     else:
         geom = cp.load_geometry(os.path.join(HERE, "..", "geometries", "hopper.stl"))
         lo, hi = geom.bounds
-        grid = cp.Grid(lo - 0.005, hi + 0.005, (32, 32, 64))
+        grid = cp.Grid(lo - 0.005, hi + 0.005, shape)
         region = (lo, (hi[0], hi[1], 0.25))
     return geom, grid, cp.cut_cells(grid, geom), region
 
 
-def measure(name, n_parcels, steps, threads=1):
-    geom, grid, cells, region = scene(name)
+def measure(name, n_parcels, steps, threads=1, shape=(32, 32, 64)):
+    geom, grid, cells, region = scene(name, shape)
     rng = np.random.default_rng(0)
     fluid_cells = float(cells.volume_fraction.sum())
     parcels = cp.seed_parcels(cells, geom, region, 0.4, 1e-3, 2500.0, parcels_per_cell=n_parcels / (fluid_cells / 2),
@@ -93,6 +96,8 @@ def main():
     ap.add_argument("--quick", action="store_true", help="10³–10⁴ parcels, a few steps (smoke test)")
     ap.add_argument("--cpu", type=int, default=None, help="the CPU to pin to (default: the last one allowed)")
     ap.add_argument("--threads", type=int, default=1, help="parcel kernel threads (pinned to that many CPUs)")
+    ap.add_argument("--per-cell", type=float, default=None, metavar="P",
+                    help="scale the grid with the parcel count: about P parcels per filled cell")
     ap.add_argument("--instructions", action="store_true", help="instructions and cycles per parcel-step (perf stat)")
     ap.add_argument("--case", nargs=3, metavar=("SCENE", "PARCELS", "STEPS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -113,8 +118,9 @@ def main():
     for name in ("box", "hopper"):
         for n in counts:
             steps = max(3, min(50, int(2e6 / n)))
-            row = measure(name, n, steps, args.threads)
-            row.update({"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+            m = 32 if args.per_cell is None else max(2, round((n / args.per_cell) ** (1 / 3)))
+            row = measure(name, n, steps, args.threads, (m, m, 2 * m))
+            row.update({"per_cell": args.per_cell or "","machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
                         "pinned_cpu": " ".join(map(str, sorted(pinned))), "threads": args.threads,
                         "date": datetime.date.today().isoformat()})
             rows.append(row)
@@ -129,7 +135,8 @@ def main():
             print(f"{name}: {key.replace('_', ' ')} ∝ parcels^{slope:.2f}")
     if args.quick:
         return
-    suffix = "" if args.threads == 1 else f"_threads{args.threads}"
+    suffix = ("" if args.threads == 1 else f"_threads{args.threads}") + \
+        ("" if args.per_cell is None else f"_per_cell{args.per_cell:g}")
     write_rows(f"parcels_throughput{suffix}.csv", rows)
     plot()
 
@@ -186,11 +193,15 @@ def plot():
         with open(path) as f:
             rows = list(csv.DictReader(f))
         threads = int(rows[0].get("threads") or 1)
+        per_cell = rows[0].get("per_cell")
         for name, colour in (("box", "C0"), ("hopper", "C1")):
             sel = [r for r in rows if r["scene"] == name]
             parcels = [float(r["parcels"]) for r in sel]
             wall = [float(r["parcel_steps_per_second"]) for r in sel]
-            if threads == 1:
+            if per_cell:
+                ax.loglog(parcels, wall, "d-.", color=colour, label=f"{name}, ~{float(per_cell):g} per cell, "
+                          f"{'one thread' if threads == 1 else f'{threads} threads'} (wall)")
+            elif threads == 1:
                 ax.loglog(parcels, [float(r["parcel_steps_per_cpu_second"]) for r in sel], "o-", color=colour,
                           label=f"{name}, one thread (CPU time)")
                 ax.loglog(parcels, wall, "s:", color=colour, label=f"{name}, one thread (wall clock)")
