@@ -15,8 +15,8 @@ runs at about P parcels per filled cell, as a scene would (m = 32 at 10⁶ and P
 
     python benchmarks/bench_parcels.py [--quick] [--cpu N] [--threads K] [--per-cell P] [--instructions]
 
-Writes benchmarks/results/parcels_throughput.csv (with _threadsK for K > 1, _per_cellP for --per-cell) and .png; prints the table and the fitted
-exponent of time per step against parcel count.  ``--instructions`` instead counts the instructions
+Writes benchmarks/results/parcels_throughput.csv (_threadsK for K > 1, _per_cellP with --per-cell) and
+the .png of all of them; prints the table and the fitted exponent of time per step against parcel count.  ``--instructions`` instead counts the instructions
 and cycles per parcel-step with Linux `perf stat` (two runs per case, k and k + K steps, the
 difference over K: the set-up cancels), into parcels_instructions.csv: on a shared machine whose
 timings scatter by ±15 % the instruction count repeats to ~1 % (the cycles scatter as the
@@ -120,9 +120,9 @@ def main():
             steps = max(3, min(50, int(2e6 / n)))
             m = 32 if args.per_cell is None else max(2, round((n / args.per_cell) ** (1 / 3)))
             row = measure(name, n, steps, args.threads, (m, m, 2 * m))
-            row.update({"per_cell": args.per_cell or "","machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
-                        "pinned_cpu": " ".join(map(str, sorted(pinned))), "threads": args.threads,
-                        "date": datetime.date.today().isoformat()})
+            row.update({"per_cell": args.per_cell or "", "machine": platform.processor() or platform.machine(),
+                        "cpus": os.cpu_count(), "pinned_cpu": " ".join(map(str, sorted(pinned))),
+                        "threads": args.threads, "date": datetime.date.today().isoformat()})
             rows.append(row)
             print(f"{name:7s} {row['parcels']:>9d} parcels  {row['parcel_steps_per_second']:.3g} parcel-steps/s wall, "
                   f"{row['parcel_steps_per_cpu_second']:.3g} per CPU second  "
@@ -206,7 +206,8 @@ def plot():
                           label=f"{name}, one thread (CPU time)")
                 ax.loglog(parcels, wall, "s:", color=colour, label=f"{name}, one thread (wall clock)")
             else:
-                ax.loglog(parcels, wall, "^--", color=colour, label=f"{name}, {threads} threads on {threads} cores (wall)")
+                ax.loglog(parcels, wall, "^--", color=colour,
+                          label=f"{name}, {threads} threads on {threads} cores (wall)")
     ax.axhline(1e7, color="grey", ls="--", label="target 10⁷ (one core)")
     ax.set_xlabel("parcels")
     ax.set_ylabel("parcel-steps per second")

@@ -303,8 +303,9 @@ class ParticlePhase:
         nx, ny, nz = grid.shape
         # Σ w V_p, Σ w V_p v_p per cell and Σ w β̃ V_p, Σ w β̃ V_p v_p,d per d-face, filled by `advance` or
         # `deposit`: one set per thread
-        self._sums = [(np.zeros((nx * ny * nz, 4)), (np.zeros(((nx + 1) * ny * nz, 2)),
-                                                     np.zeros((nx * (ny + 1) * nz, 2)), np.zeros((nx * ny * (nz + 1), 2))))
+        self._sums = [(np.zeros((nx * ny * nz, 4)),
+                       (np.zeros(((nx + 1) * ny * nz, 2)), np.zeros((nx * (ny + 1) * nz, 2)),
+                        np.zeros((nx * ny * (nz + 1), 2))))
                       for _ in range(self.threads)]
         self._advanced = False  # the sums hold the parcels the last advance moved
         # what `advance` reads per node: u_d and the stress gradients per d-face; ε_s, v_s and ∇p per cell

@@ -182,7 +182,8 @@ class Simulation:
             "solids": None if s.solids is None else {
                 "diameter": s.solids.diameter, "density": s.solids.density, "solids_fraction": s.solids.solids_fraction,
                 "drag_law": s.particles.drag_law, "stress": dataclasses.asdict(s.particles.stress)},
-            "seed": s.seed, "threads": self.threads, "time": self.state.time, "steps": self.state.n_steps, "wall_time": wall,
+            "seed": s.seed, "threads": self.threads, "time": self.state.time, "steps": self.state.n_steps,
+            "wall_time": wall,
             "parcels": len(self.parcels) if self.parcels is not None else 0,
             "bed_weight_per_area": weight, "time_averaged_pressure_drop": dp_avg,
             "pressure_drop_over_bed_weight": (dp_avg / weight) if (weight and dp_avg is not None) else None,
@@ -234,8 +235,8 @@ class Simulation:
                 self.mppic.eps_dt = None if np.isnan(eps_dt) else eps_dt
                 saved = int(data["threads"]) if "threads" in data else 1
                 if saved != self.threads:
-                    warnings.warn(f"{path} was written by a run on {saved} parcel threads, this one has {self.threads}: "
-                                  f"it continues the run to round-off, not bit for bit")
+                    warnings.warn(f"{path} was written by a run on {saved} parcel threads, this one has "
+                                  f"{self.threads}: it continues the run to round-off, not bit for bit")
                 self.mppic.deposit()
         self.gas.reset_factorizations()
 
