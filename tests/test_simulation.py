@@ -108,7 +108,7 @@ def test_too_few_parcels_for_the_grid_is_named_before_the_first_step(tmp_path):
 def test_cli_seed_gives_other_random_numbers_and_repeats_itself(tmp_path):
     """``cutcell-pic run SCRIPT --seed N`` replaces the scene's seed: the same seed repeats a run
     bit for bit (parcels and gas after 0.01 s of steps, the checkpoint written at the end), another
-    seeds other parcel positions; summary.json records it."""
+    seeds other parcel positions; summary.json records it, and ``--threads 2`` as its threads."""
     script = tmp_path / "bed.py"
     script.write_text("import sys\nsys.path.insert(0, %r)\nfrom test_simulation import small_bed\n"
                       "scene = small_bed(t_end=0.01)\n" % os.path.dirname(os.path.abspath(__file__)))
@@ -124,3 +124,7 @@ def test_cli_seed_gives_other_random_numbers_and_repeats_itself(tmp_path):
         np.testing.assert_array_equal(runs["a"][key], runs["b"][key])
     assert runs["a"]["parcel_position"].shape == runs["c"]["parcel_position"].shape
     assert not np.allclose(runs["a"]["parcel_position"], runs["c"]["parcel_position"])
+    out = tmp_path / "d"
+    assert main(["run", str(script), "--out", str(out), "--seed", "3", "--threads", "2", "--no-progress"]) == 0
+    saved = json.loads((out / "summary.json").read_text())
+    assert saved["threads"] == 2 and saved["status"] == "completed"
