@@ -16,7 +16,9 @@ each parcel at its new position as it moves it, so the deposition after a step
 
 ``ParticlePhase(..., threads=K)`` runs both passes on K threads, each over one contiguous range of
 the parcels into sums of its own, added in thread order: each parcel moves as on one thread, bit
-for bit; the deposited sums differ from one thread's by round-off where two ranges meet.
+for bit; the deposited sums differ from one thread's by round-off where two ranges meet.  The
+face kernels of the three axes (the packs `advance` reads, the drag fields `deposit` returns) run
+side by side on those threads, with the same results as one after the other.
 """
 
 from __future__ import annotations
@@ -441,11 +443,10 @@ class ParticlePhase:
         eps_s, v_s = _spread_overfull(eps_s.reshape(self.kappa.shape), v_s.reshape(self.kappa.shape + (3,)), self.kappa,
                                       self.fluid_volume, self.aperture[0], self.aperture[1], self.aperture[2],
                                       self.grid.face_areas, 1.0)
-        beta, beta_vs = [], []
-        for d in range(3):
-            b, bv = _face_fields(face_sums[d], self.inv_face_volume[d].ravel(), *self.drag_pools[d])
-            beta.append(b.reshape(self.aperture[d].shape))
-            beta_vs.append(bv.reshape(self.aperture[d].shape))
+        per_axis = self._each(lambda d: _face_fields(face_sums[d], self.inv_face_volume[d].ravel(),
+                                                     *self.drag_pools[d]), range(3))
+        beta = [b.reshape(self.aperture[d].shape) for d, (b, _) in enumerate(per_axis)]
+        beta_vs = [bv.reshape(self.aperture[d].shape) for d, (_, bv) in enumerate(per_axis)]
         return eps_s, v_s, beta, beta_vs
 
     def _clear_sums(self):
@@ -474,9 +475,13 @@ class ParticlePhase:
             lo, hi = n * k // self.threads, n * (k + 1) // self.threads
             return kernel(tuple(a[lo:hi] for a in arrays), self._sums[k])
 
+        return self._each(run, range(self.threads))
+
+    def _each(self, task, items) -> list:
+        """[task(item) for item in items], shared out among the threads (tasks that write apart)."""
         if self._pool is None:
-            return [run(0)]
-        return list(self._pool.map(run, range(self.threads)))
+            return [task(item) for item in items]
+        return list(self._pool.map(task, items))
 
     def advance(self, parcels: Parcels, dt: float, u_gas, p_gas, eps_s, v_s, rho_g: float, mu_g: float,
                 gravity) -> int:
@@ -498,9 +503,8 @@ class ParticlePhase:
         if self.has_outlet_cells:
             mode = np.where(self.outlet_cell, np.int8(STRESS_FREE), mode)
         packs, pack_c, pack_g = self._packs
-        for d in range(3):
-            _pack_faces(packs[d], u_gas[d], p_gas, tau, chi, self.aperture[d], d, float(self.h[d]),
-                        self.box_kind[d, 0] == BOX_PERIODIC)
+        self._each(lambda d: _pack_faces(packs[d], u_gas[d], p_gas, tau, chi, self.aperture[d], d, float(self.h[d]),
+                                         self.box_kind[d, 0] == BOX_PERIODIC), range(3))
         _pack_cells(pack_c, eps_s, v_s)
         _pack_cell_gradient(pack_g, packs[0], packs[1], packs[2], *self.aperture)
         walls = (self.geom.triangles, self.geom.normals, self.outlet_facet, self.cells.facet_ptr,
@@ -613,7 +617,7 @@ def _merged_groups(target):
     return group_of, member_ptr, members.astype(np.int64)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def _pack_faces(out, u_d, p, tau, chi, aperture, d, h, periodic):
     """Fill ``out`` (faces, 4) with u_d, ∂p/∂x_d, ∂τ/∂x_d and ∂χ/∂x_d on the d-faces (the stress
     fields of `StressModel.cell_fields`; a node's row fills 32 bytes; the parcels read ∂p/∂x_d from
@@ -740,7 +744,7 @@ def _drag_pool(group_of, face_volume, d, periodic):
             pooled.astype(np.int64), slot.astype(np.int64).reshape(-1))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def _face_fields(face_sums, inv_face_volume, faces, shares, group_id, fraction, keep, pooled, slot):
     """β = A'_0 / V_f and β v_s = A'_1 / V_f per face, from one axis's (faces, 2) sums
     A = (Σ w β̃ V_p, Σ w β̃ V_p v_d) with each merged group's half faces pooled (`_drag_pool`).
