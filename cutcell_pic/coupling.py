@@ -21,7 +21,8 @@ from .particles import Parcels, ParticlePhase
 
 MIN_GAS_FRACTION = 0.05  # the gas sees at least this much room; the solids' own fraction is kept exactly
 # a cell full of solids (no gas left) to round-off: a cut cell the parcels overfill passes its excess
-# to its neighbours up to ε_s = 1 and ends at 1 ± round-off of what it held (1 + 1e-12 after 1,500)
+# to its neighbours up to ε_s = 1 and ends at 1 ± the round-off of what it held (1 + 1e-12 for a sliver
+# that held 1,500 times its volume)
 FULL = 1.0 - 1e-9
 
 

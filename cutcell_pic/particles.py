@@ -276,7 +276,8 @@ class ParticleSettings:
 
 
 class ParticlePhase:
-    """The parcel step on a cut-cell grid: deposition, interpolation, drag, stress, walls."""
+    """The parcel step on a cut-cell grid: deposition, interpolation, drag, stress, walls; on
+    ``threads`` threads (see the module's docstring: one thread by default)."""
 
     def __init__(self, cells: CutCells, geom, settings: ParticleSettings = ParticleSettings(), periodic=(),
                  threads: int = 1):
