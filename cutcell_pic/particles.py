@@ -433,7 +433,6 @@ class ParticlePhase:
             raise ParcelError("deposit(parcels, appended) completes the sums of an advance, but none is pending")
         grid = (self.lo, self.inv_h, self.shape, self.nodes, self.interior)
         if appended is None:
-            self._clear_sums()
             self._over_ranges(parcels, lambda part, sums: _deposit(*part[:4], *part[5:], 0, *grid, *sums))
         else:  # the appended parcels go with the last thread's range, after the parcels it moved
             _deposit(parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.drag,
@@ -450,30 +449,34 @@ class ParticlePhase:
         beta_vs = [bv.reshape(self.aperture[d].shape) for d, (_, bv) in enumerate(per_axis)]
         return eps_s, v_s, beta, beta_vs
 
-    def _clear_sums(self):
-        for cell_sums, face_sums in self._sums:
-            for sums in (cell_sums, *face_sums):
-                sums.fill(0.0)
-
     def _summed(self):
-        """The threads' sums added, in thread order, into the first set (returned)."""
-        cell_sums, face_sums = self._sums[0]
-        for more_cells, more_faces in self._sums[1:]:
-            cell_sums += more_cells
-            for sums, more in zip(face_sums, more_faces):
-                sums += more
-        return cell_sums, face_sums
+        """The threads' sums added, in thread order, into the first set (returned); each thread adds
+        the rows of its share of each array."""
+        first, *others = [(cell_sums, *face_sums) for cell_sums, face_sums in self._sums]
+
+        def add_rows(k):
+            for a, target in enumerate(first):
+                lo, hi = len(target) * k // self.threads, len(target) * (k + 1) // self.threads
+                for other in others:
+                    target[lo:hi] += other[a][lo:hi]
+
+        if others:
+            self._each(add_rows, range(self.threads))
+        return first[0], first[1:]
 
     def _over_ranges(self, parcels: Parcels, kernel) -> list:
         """kernel(arrays, sums) per thread, over its contiguous range of the parcels, with arrays its
         views of (position, velocity, weight, diameter, density, drag, status), the kernels' order, and
-        sums its own."""
+        sums its own, cleared first."""
         n = len(parcels)
         arrays = (parcels.position, parcels.velocity, parcels.weight, parcels.diameter, parcels.density, parcels.drag,
                   parcels.status)
 
         def run(k):
             lo, hi = n * k // self.threads, n * (k + 1) // self.threads
+            cell_sums, face_sums = self._sums[k]
+            for sums in (cell_sums, *face_sums):  # each thread clears its own
+                sums.fill(0.0)
             return kernel(tuple(a[lo:hi] for a in arrays), self._sums[k])
 
         return self._each(run, range(self.threads))
@@ -514,7 +517,6 @@ class ParticlePhase:
         fields = (float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.nodes, self.interior, self.clearance,
                   packs[0], packs[1], packs[2], pack_c, pack_g, self.drag_id, float(rho_g), float(mu_g),
                   np.asarray(gravity, dtype=float), stress.parameters(), mode, walls)
-        self._clear_sums()
         left = self._over_ranges(parcels, lambda part, sums: _advance(*part, *fields, *sums))
         self._advanced = True
         return sum(left)
