@@ -101,6 +101,8 @@ def main():
     ap.add_argument("--instructions", action="store_true", help="instructions and cycles per parcel-step (perf stat)")
     ap.add_argument("--case", nargs=3, metavar=("SCENE", "PARCELS", "STEPS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.instructions and (args.threads != 1 or args.per_cell is not None):
+        ap.error("--instructions counts one thread on the fixed grid: no --threads or --per-cell with it")
     allowed = sorted(os.sched_getaffinity(0))
     cpu = args.cpu if args.cpu is not None else allowed[-1]
     if args.threads > len(allowed):

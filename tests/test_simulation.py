@@ -51,16 +51,28 @@ def test_run_writes_monitors_summary_vtk_and_pictures(tmp_path):
         assert img.std() > 0.05
 
 
+def fed_bed():
+    """`small_bed` with parcels poured in through its top (~5 parcels a step) and an output every
+    15 steps (0.0075 s), so that a checkpoint does not fall on one of the run's full deposits after
+    sorting (every 20 steps)."""
+    inlet = cp.ParcelInlet(mass_flow=0.13, diameter=1e-3, density=2500.0, weight=10.0, velocity=(0.0, -0.5, 0.0),
+                           face="y+")
+    return small_bed(particles=cp.ParticleSettings(inlets=(inlet,)), output_interval=0.0075)
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 def test_restart_continues_exactly(tmp_path, threads):
-    """Also on two parcel threads, whose deposited sums split where the parcels are split: the run
-    deposits afresh when it writes a checkpoint, as the restarted run does.  Restarting on another
-    number of threads warns that it continues to round-off only."""
-    whole = cp.Simulation(small_bed(), str(tmp_path / "whole"), progress=False, threads=threads)
+    """With parcels poured in every step, also on two parcel threads, whose deposited sums split
+    where the parcels are split: a step's ranges split the parcels it moved, a fresh deposit splits
+    them with the new ones, so the run deposits afresh when it writes a checkpoint, as the restarted
+    run does.  Restarting on another number of threads warns that it continues to round-off only."""
+    whole = cp.Simulation(fed_bed(), str(tmp_path / "whole"), progress=False, threads=threads)
     whole.run()
-    first = cp.Simulation(small_bed(), str(tmp_path / "split"), progress=False, threads=threads)
-    first.run(t_end=0.01)
-    second = cp.Simulation(small_bed(), str(tmp_path / "split"), progress=False, threads=threads)
+    assert len(whole.parcels) > 700
+    first = cp.Simulation(fed_bed(), str(tmp_path / "split"), progress=False, threads=threads)
+    first.run(t_end=0.0075)
+    assert first.state.n_steps % 20 != 0
+    second = cp.Simulation(fed_bed(), str(tmp_path / "split"), progress=False, threads=threads)
     second.run(restart=str(tmp_path / "split" / "checkpoint.npz"))
     assert second.state.time == whole.state.time and second.state.n_steps == whole.state.n_steps
     np.testing.assert_array_equal(second.parcels.position, whole.parcels.position)
@@ -69,7 +81,7 @@ def test_restart_continues_exactly(tmp_path, threads):
         np.testing.assert_array_equal(a, b)
     assert json.loads((tmp_path / "split" / "summary.json").read_text())["threads"] == threads
     if threads > 1:
-        other = cp.Simulation(small_bed(), str(tmp_path / "other"), progress=False)
+        other = cp.Simulation(fed_bed(), str(tmp_path / "other"), progress=False)
         with pytest.warns(UserWarning, match="2 parcel threads, this one has 1: it continues the run to round-off"):
             other._load_checkpoint(str(tmp_path / "split" / "checkpoint.npz"))
 
