@@ -13,14 +13,16 @@ The grid is 32 × 32 × 64 cells at every parcel count (0.3 / 3 / 30 parcels per
 ``--per-cell P`` instead scales it, m × m × 2m cells with m = (parcels / P)^⅓, so that every count
 runs at about P parcels per filled cell, as a scene would (m = 32 at 10⁶ and P = 30).
 
-    python benchmarks/bench_parcels.py [--quick] [--cpu N] [--threads K] [--per-cell P] [--instructions]
+    python benchmarks/bench_parcels.py [--quick] [--cpu N] [--threads K] [--per-cell P] [--instructions | --transfers]
 
 Writes benchmarks/results/parcels_throughput.csv (_threadsK for K > 1, _per_cellP with --per-cell) and
 the .png of all of them; prints the table and the fitted exponent of time per step against parcel count.  ``--instructions`` instead counts the instructions
 and cycles per parcel-step with Linux `perf stat` (two runs per case, k and k + K steps, the
 difference over K: the set-up cancels), into parcels_instructions.csv: on a shared machine whose
 timings scatter by ±15 % the instruction count repeats to ~1 % (the cycles scatter as the
-times do).
+times do).  ``--transfers`` times what the step cannot do without, the trilinear gather of the five
+packs and the scatter to the four sums for the parcels in interior cells, with no physics
+(`_transfers_only`), into parcels_transfers.csv: the ceiling those transfers alone set.
 """
 
 import os
@@ -40,6 +42,10 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 import cutcell_pic as cp  # noqa: E402
+from numba import njit  # noqa: E402
+
+from cutcell_pic.interpolate import grid_coordinates  # noqa: E402
+from cutcell_pic.particles import _gather_plain_all, _parcel_volume, _scatter_plain_all  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, "results")
@@ -58,7 +64,10 @@ def scene(name, shape=(32, 32, 64)):
     return geom, grid, cp.cut_cells(grid, geom), region
 
 
-def measure(name, n_parcels, steps, threads=1, shape=(32, 32, 64)):
+def prepared(name, n_parcels, threads=1, shape=(32, 32, 64)):
+    """The scene's parcels (sorted by cell) and phase after one step (JIT warm-up), the gas at rest
+    with hydrostatic pressure: (grid, parcels, phase, advance, deposit), the last two the step's two
+    halves (`ParticlePhase.advance`, then ``deposit(parcels, appended=0)``)."""
     geom, grid, cells, region = scene(name, shape)
     rng = np.random.default_rng(0)
     fluid_cells = float(cells.volume_fraction.sum())
@@ -71,16 +80,28 @@ def measure(name, n_parcels, steps, threads=1, shape=(32, 32, 64)):
     p = -1.2 * 9.81 * grid.cell_center_points()[..., 2]
     parcels.sort_by_cell(grid)
     dt = 2e-4
-    eps_s, v_s, _, _ = phase.deposit(parcels)
-    phase.advance(parcels, dt, u, p, eps_s, v_s, 1.2, 1.8e-5, (0, 0, -9.81))  # warm-up / JIT
-    eps_s, v_s, _, _ = phase.deposit(parcels, appended=0)
+    fields = list(phase.deposit(parcels)[:2])
+
+    def advance():
+        phase.advance(parcels, dt, u, p, fields[0], fields[1], 1.2, 1.8e-5, (0, 0, -9.81))
+
+    def deposit():
+        fields[:] = phase.deposit(parcels, appended=0)[:2]
+
+    advance()  # warm-up / JIT
+    deposit()
+    return grid, parcels, phase, advance, deposit
+
+
+def measure(name, n_parcels, steps, threads=1, shape=(32, 32, 64)):
+    grid, parcels, phase, advance, deposit = prepared(name, n_parcels, threads, shape)
     wall = np.zeros(2)  # deposit (the fields from the advance's sums), advance
     cpu = np.zeros(2)
     for _ in range(steps):
         w0, c0 = time.perf_counter(), time.process_time()
-        phase.advance(parcels, dt, u, p, eps_s, v_s, 1.2, 1.8e-5, (0, 0, -9.81))
+        advance()
         w1, c1 = time.perf_counter(), time.process_time()
-        eps_s, v_s, _, _ = phase.deposit(parcels, appended=0)
+        deposit()
         w2, c2 = time.perf_counter(), time.process_time()
         wall += (w2 - w1, w1 - w0)
         cpu += (c2 - c1, c1 - c0)
@@ -91,6 +112,58 @@ def measure(name, n_parcels, steps, threads=1, shape=(32, 32, 64)):
             "parcel_steps_per_second": n * steps / wall.sum(), "parcel_steps_per_cpu_second": n * steps / cpu.sum()}
 
 
+@njit(cache=True, error_model="numpy")
+def _transfers_only(position, velocity, weight, diameter, drag, lo, inv_h, shape, interior, pack_c, pack_g, pack_x,
+                    pack_y, pack_z, cell_sums, face_sums, gather, scatter):
+    """What every parcel in an interior cell costs before any physics: the plain trilinear gather of
+    the five packs `_advance` reads (ε_s and v_s, ∇p, and per axis u_d, ∂τ/∂x_d, ∂χ/∂x_d) and the
+    scatter to the cell and face sums it adds to, with the kernels' own helpers; the parcels stay
+    where they are.  Returns the parcels counted."""
+    dims = (shape[0], shape[1], shape[2])
+    counted = 0
+    for n in range(position.shape[0]):
+        s0, s1, s2, ci, cj, ck = grid_coordinates(position[n, 0], position[n, 1], position[n, 2], lo, inv_h, dims)
+        if not interior[ci, cj, ck]:
+            continue
+        counted += 1
+        if gather:  # every value the physics reads, so that none is optimized away
+            (es, vs0, vs1, vs2), (dpx, dpy, dpz, _), (ux, _, tx, cx), (uy, _, ty, cy), (uz, _, tz, cz) = \
+                _gather_plain_all(pack_c, pack_g, pack_x, pack_y, pack_z, s0, s1, s2, dims, False)
+            velocity[n, 0] = es * vs0 + dpx + ux + tx + cx
+            velocity[n, 1] = vs1 + dpy + uy + ty + cy
+            velocity[n, 2] = vs2 + dpz + uz + tz + cz
+        if scatter:
+            vp = _parcel_volume(weight[n], diameter[n])
+            v = (velocity[n, 0], velocity[n, 1], velocity[n, 2])
+            _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, dims, vp, drag[n] * vp, v, False)
+    return counted
+
+
+def measure_transfers(name, n_parcels, repeats=15):
+    """ns per interior parcel of `_transfers_only`: gather and scatter, each alone (medians of
+    ``repeats`` passes), on a copy of the parcels and sums after one real step."""
+    grid, parcels, phase, _, _ = prepared(name, n_parcels)
+    packs, pack_c, pack_g = phase._packs
+    cell_sums = np.zeros_like(phase._sums[0][0])
+    face_sums = tuple(np.zeros_like(a) for a in phase._sums[0][1])
+    velocity = parcels.velocity.copy()
+    row = {"scene": name, "parcels": len(parcels)}
+    for key, gather, scatter in (("both", True, True), ("gather", True, False), ("scatter", False, True)):
+        args = (parcels.position, velocity, parcels.weight, parcels.diameter, parcels.drag, phase.lo, phase.inv_h,
+                phase.shape, phase.interior, pack_c, pack_g, packs[0], packs[1], packs[2], cell_sums, face_sums,
+                gather, scatter)
+        counted = _transfers_only(*args)
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            _transfers_only(*args)
+            times.append(time.perf_counter() - t0)
+        row["interior_parcels"] = counted
+        row[f"{key}_ns_per_parcel"] = float(np.median(times)) / counted * 1e9
+    row["ceiling_parcel_steps_per_second"] = 1e9 / row["both_ns_per_parcel"]
+    return row
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="10³–10⁴ parcels, a few steps (smoke test)")
@@ -99,10 +172,12 @@ def main():
     ap.add_argument("--per-cell", type=float, default=None, metavar="P",
                     help="scale the grid with the parcel count: about P parcels per filled cell")
     ap.add_argument("--instructions", action="store_true", help="instructions and cycles per parcel-step (perf stat)")
+    ap.add_argument("--transfers", action="store_true",
+                    help="ns per parcel of the trilinear gather and scatter alone (the ceiling they set)")
     ap.add_argument("--case", nargs=3, metavar=("SCENE", "PARCELS", "STEPS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.instructions and (args.threads != 1 or args.per_cell is not None):
-        ap.error("--instructions counts one thread on the fixed grid: no --threads or --per-cell with it")
+    if (args.instructions or args.transfers) and (args.threads != 1 or args.per_cell is not None):
+        ap.error("--instructions and --transfers measure one thread on the fixed grid: no --threads or --per-cell")
     allowed = sorted(os.sched_getaffinity(0))
     cpu = args.cpu if args.cpu is not None else allowed[-1]
     if args.threads > len(allowed):
@@ -115,6 +190,18 @@ def main():
     counts = (1_000, 10_000) if args.quick else (10_000, 100_000, 1_000_000)
     if args.instructions:
         count_instructions(counts, cpu, write=not args.quick)
+        return
+    if args.transfers:
+        rows = [measure_transfers(name, n) for name in ("box", "hopper") for n in counts]
+        for row in rows:
+            print(f"{row['scene']:7s} {row['parcels']:>9d} parcels ({row['interior_parcels']} in interior cells): "
+                  f"gather {row['gather_ns_per_parcel']:.0f} + scatter {row['scatter_ns_per_parcel']:.0f} -> both "
+                  f"{row['both_ns_per_parcel']:.0f} ns per parcel, at most "
+                  f"{row['ceiling_parcel_steps_per_second']:.3g} parcel-steps/s")
+        if not args.quick:
+            write_rows("parcels_transfers.csv", [dict(row, date=datetime.date.today().isoformat(),
+                                                      machine=platform.processor() or platform.machine())
+                                                 for row in rows])
         return
     rows = []
     for name in ("box", "hopper"):
