@@ -361,19 +361,19 @@ def correct_velocity(d, u_d, u_star, coef, active_or_out, dp, spacing, periodic)
 
 
 @njit(cache=True)
-def upper_band(indptr, indices, data, position, band):
-    """Add the upper triangle of a symmetric CSC matrix, rows and columns renumbered by
-    ``position`` (old → new), to LAPACK's upper band storage: band[w + i − j, j] += a_ij for
-    j − w ≤ i ≤ j, w = len(band) − 1.  False where an entry lies outside the band."""
+def lower_band(indptr, indices, data, position, band):
+    """Add the lower triangle of a symmetric CSC matrix, rows and columns renumbered by
+    ``position`` (old → new), to LAPACK's lower band storage: band[i − j, j] += a_ij for
+    j ≤ i ≤ j + w, w = len(band) − 1.  False where an entry lies outside the band."""
     w = band.shape[0] - 1
     for col in range(indptr.shape[0] - 1):
         j = position[col]
         for q in range(indptr[col], indptr[col + 1]):
             i = position[indices[q]]
-            if i <= j:
-                if j - i > w:
+            if i >= j:
+                if i - j > w:
                     return False
-                band[w + i - j, j] += data[q]
+                band[i - j, j] += data[q]
     return True
 
 

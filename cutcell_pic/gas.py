@@ -695,7 +695,7 @@ class GasSolver:
         return dp, {"assembly_seconds": t1 - t0, "solve_seconds": t2 - t1}
 
     def _solve_banded(self, name, matrix, rhs):
-        """Solve a symmetric positive definite system by the Cholesky factorization U^T U of its band
+        """Solve a symmetric positive definite system by the Cholesky factorization L L^T of its band
         in the reverse Cuthill–McKee order (`_setup_band`; LAPACK pbtrf / pbtrs through scipy),
         refactorized whenever the matrix changes: a direct solve, to round-off, that depends on
         nothing but this matrix.  Falls back to `_solve_spd` where the band is not positive definite."""
@@ -704,15 +704,17 @@ class GasSolver:
         except np.linalg.LinAlgError:
             return self._solve_spd(name, matrix, rhs)
         x = np.empty(matrix.shape[0])
-        x[self._band_order] = sla.cho_solve_banded((factor, False), rhs[self._band_order], check_finite=False)
+        x[self._band_order] = sla.cho_solve_banded((factor, True), rhs[self._band_order], check_finite=False)
         return x
 
     def _band_cholesky(self, matrix):
-        """U of the band's U^T U in the `_setup_band` order (LinAlgError where not positive definite)."""
+        """L of the band's L L^T in the `_setup_band` order (LinAlgError where not positive definite).
+        The lower band, not the upper: OpenBLAS's pbtrf factorizes it 30 % faster (uniform bed, N =
+        8,000, b = 81: median 7.3 against 10.4 ms; Kuipers jet 1,860, 32: 0.42 against 0.48 ms)."""
         band = np.zeros((self.band_width + 1, matrix.shape[0]))
-        if not K.upper_band(matrix.indptr, matrix.indices, matrix.data, self._band_position, band):
+        if not K.lower_band(matrix.indptr, matrix.indices, matrix.data, self._band_position, band):
             raise SolverError("pressure matrix reaches outside the band of its unknowns' face neighbours")
-        return sla.cholesky_banded(band, overwrite_ab=True, check_finite=False)
+        return sla.cholesky_banded(band, overwrite_ab=True, lower=True, check_finite=False)
 
     def _solve_spd(self, name, matrix, rhs):
         """Solve a symmetric positive definite system: conjugate gradients preconditioned by the
