@@ -40,10 +40,9 @@ import sys  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-
-import cutcell_pic as cp  # noqa: E402
 from numba import njit  # noqa: E402
 
+import cutcell_pic as cp  # noqa: E402
 from cutcell_pic.interpolate import grid_coordinates  # noqa: E402
 from cutcell_pic.particles import _gather_plain_all, _parcel_volume, _scatter_plain_all  # noqa: E402
 
