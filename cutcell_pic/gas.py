@@ -709,8 +709,8 @@ class GasSolver:
 
     def _band_cholesky(self, matrix):
         """L of the band's L L^T in the `_setup_band` order (LinAlgError where not positive definite).
-        The lower band, not the upper: OpenBLAS's pbtrf factorizes it 30 % faster (uniform bed, N =
-        8,000, b = 81: median 7.3 against 10.4 ms; Kuipers jet 1,860, 32: 0.42 against 0.48 ms)."""
+        The lower band, not the upper: OpenBLAS's pbtrf factorizes it ~30 % faster (uniform bed, N =
+        8,000, b = 81: median 7.6 against 11.1 ms; `benchmarks/bench_pressure_solvers.py --factorizations`)."""
         band = np.zeros((self.band_width + 1, matrix.shape[0]))
         if not K.lower_band(matrix.indptr, matrix.indices, matrix.data, self._band_position, band):
             raise SolverError("pressure matrix reaches outside the band of its unknowns' face neighbours")
