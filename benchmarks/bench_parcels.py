@@ -139,26 +139,26 @@ def _transfers_only(position, velocity, weight, diameter, drag, lo, inv_h, shape
 
 
 def measure_transfers(name, n_parcels, repeats=15):
-    """ns per interior parcel of `_transfers_only`: gather and scatter, each alone (medians of
-    ``repeats`` passes), on a copy of the parcels and sums after one real step."""
-    grid, parcels, phase, _, _ = prepared(name, n_parcels)
+    """ns per interior parcel of `_transfers_only`: gather and scatter together, and each alone
+    (medians of ``repeats`` passes), on a copy of the parcels' velocities and of the sums after one
+    real step."""
+    _, parcels, phase, _, _ = prepared(name, n_parcels)
     packs, pack_c, pack_g = phase._packs
     cell_sums = np.zeros_like(phase._sums[0][0])
     face_sums = tuple(np.zeros_like(a) for a in phase._sums[0][1])
     velocity = parcels.velocity.copy()
-    row = {"scene": name, "parcels": len(parcels)}
+    row = {"scene": name, "parcels": len(parcels), "interior_parcels": None}
     for key, gather, scatter in (("both", True, True), ("gather", True, False), ("scatter", False, True)):
         args = (parcels.position, velocity, parcels.weight, parcels.diameter, parcels.drag, phase.lo, phase.inv_h,
                 phase.shape, phase.interior, pack_c, pack_g, packs[0], packs[1], packs[2], cell_sums, face_sums,
                 gather, scatter)
-        counted = _transfers_only(*args)
+        row["interior_parcels"] = _transfers_only(*args)  # the first pass compiles and warms the caches
         times = []
         for _ in range(repeats):
             t0 = time.perf_counter()
             _transfers_only(*args)
             times.append(time.perf_counter() - t0)
-        row["interior_parcels"] = counted
-        row[f"{key}_ns_per_parcel"] = float(np.median(times)) / counted * 1e9
+        row[f"{key}_ns_per_parcel"] = float(np.median(times)) / row["interior_parcels"] * 1e9
     row["ceiling_parcel_steps_per_second"] = 1e9 / row["both_ns_per_parcel"]
     return row
 
