@@ -124,9 +124,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     summary = sim.run(t_end=args.t_end, restart=args.restart)
     print(f"{scene.name}: reached t = {summary['time']:.4g} s in {summary['steps']} steps, wall {summary['wall_time']:.1f} s")
     if summary.get("bed_weight_per_area"):
+        se = summary["pressure_drop_over_bed_weight_standard_error"]
         print(f"time-averaged pressure drop {summary['time_averaged_pressure_drop']:.1f} Pa, "
               f"bed weight per area {summary['bed_weight_per_area']:.1f} Pa "
-              f"(ratio {summary['pressure_drop_over_bed_weight']:.3f})")
+              f"(ratio {summary['pressure_drop_over_bed_weight']:.3f}"
+              + (f" ± {se:.3f}, one standard error" if se is not None else "") + ")")
     print(f"outputs in {sim.out_dir}")
     return 0
 

@@ -3,8 +3,8 @@
 ``Simulation(scene, out_dir).run()`` writes into ``out_dir``:
 ``monitors.csv`` (one row per step: time, dt, pressure_drop, parcels, max_solids_fraction,
 wall_time, continuity_residual, solids_mass_out), ``summary.json`` (inputs, bed weight per area,
-time-averaged pressure drop and mean solids outflow rate [kg/s] over the second half, the
-scene's reference numbers, wall time, throughput, status), a VTK series
+time-averaged pressure drop with its standard error and mean solids outflow rate
+[kg/s] over the second half, the scene's reference numbers, wall time, throughput, status), a VTK series
 (``series.pvd``), PNG snapshots, ``pressure_drop.png`` and ``checkpoint.npz`` (written
 atomically: a failed run keeps its last good one).  ``run(restart=path)`` continues a checkpoint
 exactly: the same steps, the same random numbers, the same results as an uninterrupted run (on
@@ -162,11 +162,13 @@ class Simulation:
                                self.bed_weight_per_area(), title=self.scene.name)
 
     def _summary(self, status, message, steps0, parcel_steps):
+        from .output import time_average
+
         rows = read_monitors(os.path.join(self.out_dir, "monitors.csv"))
         t = rows["time"]
         second_half = t >= 0.5 * t[-1] if len(t) else np.zeros(0, bool)
-        dp_avg = float(np.average(rows["pressure_drop"][second_half], weights=rows["dt"][second_half])) \
-            if second_half.any() else None
+        dp_avg, dp_se, dp_tau = time_average(t[second_half], rows["pressure_drop"][second_half],
+                                             rows["dt"][second_half]) if second_half.any() else (None, None, None)
         # mean solids outflow over the second half: the last row before it starts the interval
         start = max(int(np.argmax(second_half)) - 1, 0) if second_half.any() else 0
         span = t[-1] - t[start] if len(t) else 0.0
@@ -187,6 +189,8 @@ class Simulation:
             "parcels": len(self.parcels) if self.parcels is not None else 0,
             "bed_weight_per_area": weight, "time_averaged_pressure_drop": dp_avg,
             "pressure_drop_over_bed_weight": (dp_avg / weight) if (weight and dp_avg is not None) else None,
+            "pressure_drop_standard_error": dp_se, "pressure_drop_correlation_time": dp_tau,
+            "pressure_drop_over_bed_weight_standard_error": (dp_se / weight) if (weight and dp_se is not None) else None,
             "solids_mass_out": self.mass_out, "solids_outflow_rate": outflow,
             "references": dict(s.references),
             "parcel_steps_per_second": parcel_steps / wall if wall > 0 else None,

@@ -8,7 +8,7 @@ import pytest
 import cutcell_pic as cp
 from cutcell_pic.gas import GasState
 from cutcell_pic.output import (VTKSeries, cell_centred_velocity, plot_pressure_drop, read_series,
-                                second_half_mean, snapshot_png)
+                                second_half_mean, snapshot_png, time_average)
 
 pv = pytest.importorskip("pyvista")
 pv.OFF_SCREEN = True
@@ -233,3 +233,52 @@ def test_pressure_drop_plot_and_second_half_mean(tmp_path):
     assert second_half_mean([3.0], [7.0]) == (3.0, 7.0)
     with pytest.raises(ValueError):
         plot_pressure_drop(tmp_path / "bad.png", [0.0, 1.0], [1.0])
+
+
+def test_time_average_standard_error_covers_a_correlated_series():
+    """AR(1) series x_k = φ x_(k-1) + e_k (e ~ N(0, 1)), 400 independent runs of N samples: the standard error
+    must match the exact spread of the mean, Var(x̄) = σ²/N [1 + 2 Σ_k (1 − k/N) φ^k] with σ² = 1/(1 − φ²),
+    and its 95 % interval (±1.96 SE) must hold the true mean 0 in ~95 % of the runs.  σ/√N, which ignores the
+    correlation (τ = (1 + φ)/(1 − φ) = 19 samples), would cover ~35 %."""
+    from scipy.signal import lfilter
+
+    phi, n, runs, burn, dt = 0.9, 10_000, 400, 200, 1e-3
+    rng = np.random.default_rng(7)
+    x = lfilter([1.0], [1.0, -phi], rng.standard_normal((runs, n + burn)), axis=1)[:, burn:]
+    t = np.arange(n) * dt
+    k = np.arange(1, n)
+    var_exact = (1.0 + 2.0 * np.sum((1.0 - k / n) * phi ** k)) / (1.0 - phi ** 2) / n
+    results = np.array([time_average(t, row, np.ones(n)) for row in x])
+    means, errors, tau = results.T
+    assert np.mean(errors ** 2) == pytest.approx(var_exact, rel=0.15)
+    assert np.var(means) == pytest.approx(var_exact, rel=0.2)  # the series itself: 400 runs, ±7 %
+    assert np.median(tau) == pytest.approx((1 + phi) / (1 - phi) * dt, rel=0.15)
+    covered = np.mean(np.abs(means) <= 1.96 * errors)
+    assert 0.91 <= covered <= 0.98  # binomial sd over 400 runs: 1.1 %
+    naive = np.mean(np.abs(means) <= 1.96 * x.std(axis=1) / np.sqrt(n))
+    assert naive < 0.5
+
+
+def test_time_average_overstates_rather_than_understates_an_oscillation():
+    """A random-phase oscillation over 20 periods plus white noise, unevenly sampled: whole periods cancel, which the
+    window, closed after the first lobe, cannot see, so the estimate overstates the spread of the means over 400
+    runs (~9×); it must not understate it.  The means are those of np.average with the weights."""
+    rng = np.random.default_rng(3)
+    n, runs = 4000, 400
+    t = np.sort(rng.uniform(0.0, 2.0, n))
+    w = np.gradient(t)
+    means, errors = [], []
+    for phase in rng.uniform(0, 2 * np.pi, runs):
+        v = np.sin(2 * np.pi * 10.0 * t + phase) + 0.3 * rng.standard_normal(n)
+        m, se, _ = time_average(t, v, w)
+        assert m == pytest.approx(np.average(v, weights=w), rel=1e-12, abs=1e-15)
+        means.append(m)
+        errors.append(se)
+    assert np.sqrt(np.mean(np.square(errors)) / np.var(means)) >= 1.0
+
+
+def test_time_average_degenerate_input():
+    assert time_average([0.0, 1.0, 2.0], [5.0, 5.0, 5.0], [1.0, 1.0, 1.0]) == (5.0, 0.0, 1.0)
+    assert time_average([3.0], [7.0], [1.0]) == (7.0, None, None)
+    with pytest.raises(ValueError):
+        time_average([0.0, 1.0], [1.0], [1.0, 1.0])
