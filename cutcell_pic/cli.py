@@ -129,6 +129,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"bed weight per area {summary['bed_weight_per_area']:.1f} Pa "
               f"(ratio {summary['pressure_drop_over_bed_weight']:.3f}"
               + (f" ± {se:.3f}, one standard error" if se is not None else "") + ")")
+    if summary.get("solids_outflow_rate"):
+        rate = summary["solids_outflow_rate"]
+        line = f"mean solids outflow over the second half {rate:.4g} kg/s"
+        for name, value in summary["references"].items():
+            if name.endswith("_discharge_rate") and value:
+                line += f", {name.removesuffix('_discharge_rate')} {value:.4g} kg/s (ratio {rate / value:.3f})"
+        print(line)
     print(f"outputs in {sim.out_dir}")
     return 0
 

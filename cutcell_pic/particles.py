@@ -42,7 +42,7 @@ from .walls import (BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, count_cross
 MIN_SEED_FRACTION = 0.05  # cells with less fluid get no parcel at seeding
 STRESS_FREE = 2  # `_advance` mode of a cell cut by an outlet
 OVERPACKED = 3  # `_advance` mode of a cell at ε_s ≥ eps_max
-SEAT_SLOPE = 1e-9  # least component along g of a wall's unit normal for a pack to rest on it
+SEAT_SLOPE = 0.05  # least component along g of a wall's unit normal for a pack to rest on it (~3° off vertical)
 
 
 class ParcelError(CutCellPicError, ValueError):
@@ -531,9 +531,11 @@ class ParticlePhase:
         if seat is None:
             size = np.linalg.norm(g)
             down = np.asarray(g) / size if size > 0 else np.zeros(3)
-            # beyond round-off: the cut pieces of a vertical wall carry unit normals with g-components up
-            # to ~2e-15, and as seats they held every pack along the rotated bed's four side walls (142
-            # cells) and the hopper's cylinder (558), where the aligned bed's box walls hold none
+            # beyond the faceting of a vertical wall: the cut pieces of the rotated box's walls carry
+            # g-components up to ~2e-15, the gmsh cylinder's triangles (1 cm) up to 0.02; as seats they
+            # held every pack along the side walls (the rotated bed: 142 cells, 3.5 % of its weight; the
+            # cylinder bed: 5.8 %), where the aligned box's walls hold none.  Real seats are far steeper:
+            # the hopper's cone 0.47, a cell where the floor meets a side wall ≥ 0.3
             seat = (self.cells.wall_area > 0) & (self.cells.wall_normal @ down > SEAT_SLOPE) & ~self.outlet_cell
             for d in range(3):
                 side = 0 if g[d] < 0 else 1

@@ -915,6 +915,27 @@ def test_unknown_model_names_list_the_choices():
     assert issubclass(ParcelError, ValueError) and issubclass(ParcelError, cp.CutCellPicError)
 
 
+def test_gargs_rules_only_ever_push_away_from_the_pack():
+    """Every one of Garg's rules (bump, rebound, slow down, case 1a, eps_max) changes a component by an impulse
+    along D = −∂χ/∂x_d or not at all, whatever u, v_s and g: (1 + e1)(U − u) and (e2 − 1) u take D's sign in
+    the branches that apply them, −(1 + e1) u too where case 1a or eps_max acts.  So A_coll is a repulsion from
+    the packs that nothing pushes back on (the uniform bed's missing weight, README).  Random states reaching
+    every branch; with D = 0 nothing changes."""
+    rng = np.random.default_rng(11)
+    garg = StressModel("garg", e1=0.3, e2=0.5).parameters()
+    changed = 0
+    for _ in range(20000):
+        u, big_u = rng.normal(0, 0.3, 2) * (rng.random(2) < 0.95)
+        grad_chi = rng.normal(0, 50) * (rng.random() < 0.9)
+        g, here, overpacked = -9.81 * rng.choice([-1, 1]), rng.random() < 0.5, rng.random() < 0.3
+        impulse = corrected_component(garg, u, big_u, 0.0, grad_chi, g, 0.0, here, overpacked) - u
+        assert impulse * -grad_chi >= 0.0
+        if grad_chi == 0.0:
+            assert impulse == 0.0
+        changed += impulse != 0.0
+    assert changed > 5000
+
+
 def test_exa_garg_is_the_mfix_exa_push_then_gargs_rules():
     """exa-garg, component by component: the mfix-exa correction of Ṽ by ∂τ (clipped against
     (1+e)(v_s − Ṽ)), then Garg's rules with ∂χ on that result — over random states that reach every

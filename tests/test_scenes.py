@@ -54,20 +54,25 @@ def test_rotated_bed_carries_the_aligned_beds_pressure_drop(tmp_path):
     assert abs(ratio - 1) < 0.03, f"rotated / aligned pressure drop {ratio:.4f}"
 
 
-def test_the_rotated_beds_side_walls_hold_no_pack(tmp_path):
-    """Garg's case 1a acts in packs that rest on a wall.  The rotated bed's four side walls are
-    vertical, as the aligned bed's box walls are, and hold nothing up: a pack along them, above the
-    floor, is not held (their cut pieces' unit normals have g-components up to ~2e-15: counted as
-    seats they held 142 cells up the four sides); joined to a pack on the floor facets, it is."""
-    scene = load_scene(os.path.join(EXAMPLES, "uniform_bed_rotated.py"), {})
+@pytest.mark.parametrize("name, tilt", [("uniform_bed_rotated", 1e-12), ("cylinder_bed", 0.03)])
+def test_vertical_side_walls_hold_no_pack(tmp_path, name, tilt):
+    """Garg's case 1a acts in packs that rest on a wall.  The rotated bed's four side walls and the gmsh
+    cylinder's wall are vertical, as the aligned bed's box walls are, and hold nothing up: a pack along
+    them, above the floor, is not held; joined to a pack on the floor, it is.  Their cut pieces' unit
+    normals have g-components up to ~2e-15 (rotated box) and 0.02 (the cylinder's triangles, tilted by
+    the faceting): counted as seats they held 142 cells up the rotated bed's sides and 5.8 % of the
+    cylinder bed's weight (`benchmarks/stress_budget.py`)."""
+    scene = load_scene(os.path.join(EXAMPLES, name + ".py"), {})
     sim = cp.Simulation(scene, str(tmp_path), progress=False)
     phase, cells = sim.mppic.particles, sim.cells
-    rows = np.arange(cells.grid.shape[1])[None, :, None]
-    floor = int(np.flatnonzero(cells.volume_fraction.any(axis=(0, 2)))[0])  # the lowest layer with fluid
-    walls = (cells.wall_area > 0) & (rows >= floor + 3) & (rows <= floor + 20)
-    assert np.abs(cells.wall_normal[walls] @ np.array([0.0, 1.0, 0.0])).max() < 1e-12  # vertical
+    axis = int(np.argmax(np.abs(scene.gravity)))
+    layer = np.indices(cells.grid.shape)[axis]
+    floor = int(np.flatnonzero(cells.volume_fraction.any(axis=tuple(a for a in range(3) if a != axis)))[0])
+    walls = (cells.wall_area > 0) & (layer >= floor + 3) & (layer <= floor + 10)
+    assert walls.sum() > 100
+    assert np.abs(cells.wall_normal[walls] @ np.eye(3)[axis]).max() < tilt  # vertical, to the faceting
     assert not phase.wall_supported_packs(walls, scene.gravity).any()
-    bottom = (cells.volume_fraction > 0) & (rows <= floor + 3)
+    bottom = (cells.volume_fraction > 0) & (layer <= floor + 3)
     assert phase.wall_supported_packs(walls | bottom, scene.gravity)[walls].all()
 
 
