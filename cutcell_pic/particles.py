@@ -23,6 +23,7 @@ side by side on those threads, with the same results as one after the other.
 
 from __future__ import annotations
 
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -322,6 +323,11 @@ class ParticlePhase:
         for d in range(3):
             if "xyz"[d] in periodic:
                 self.box_kind[d, :] = BOX_PERIODIC
+        if periodic and settings.stress.packing_rules:
+            warnings.warn(f"{settings.stress.name}'s packing rules on periodic axes {tuple(periodic)}: ε_s and v_s are "
+                          "deposited and read on a cell lattice that stops at the wrap plane while ∂χ wraps across it; "
+                          "the uniform bed with z periodic overfilled a cell at the wrap plane at 4.46 s (README)",
+                          stacklevel=2)
         self.outlet_facet = np.zeros(geom.n_facets, dtype=np.bool_)
         if settings.outlet_facets is not None:
             from .boundary import resolve_facets

@@ -10,6 +10,7 @@ vessel) is marked slow (``pytest -m slow``).
 
 import functools
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -783,6 +784,21 @@ def test_uniform_pressure_gradient_next_to_box_walls():
     z = np.array([0.0005, 0.0025, 0.04, 0.0775, 0.0795])
     x = np.c_[np.full(5, 0.02), np.full(5, 0.02), z]
     np.testing.assert_allclose(uniform_pressure_push(cells, geom, x), 1.0, rtol=0, atol=1e-12)
+
+
+def test_packing_rules_on_a_periodic_axis_warn():
+    """Garg's rules (and exa-garg's) on a periodic axis warn: ε_s and v_s stop at the wrap plane while ∂χ wraps
+    (the uniform bed with z periodic overfilled a cell there); the push-only and stress-free models do not."""
+    grid = cp.Grid((0, 0, 0), (0.04, 0.04, 0.08), (4, 4, 8))
+    geom = cp.empty_geometry()
+    cells = cp.cut_cells(grid, geom)
+    for name in ("garg", "exa-garg"):
+        with pytest.warns(UserWarning, match="periodic axes"):
+            ParticlePhase(cells, geom, ParticleSettings(stress=StressModel(name)), periodic=("z",))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ParticlePhase(cells, geom, ParticleSettings(stress=StressModel("snider")), periodic=("z",))
+        ParticlePhase(cells, geom, ParticleSettings(stress=StressModel("garg")))
 
 
 def test_periodic_pressure_gradient_takes_the_wrap_face():
