@@ -326,7 +326,7 @@ class ParticlePhase:
         if periodic and settings.stress.packing_rules:
             warnings.warn(f"{settings.stress.name}'s packing rules on periodic axes {tuple(periodic)}: ε_s and v_s are "
                           "deposited and read on a cell lattice that stops at the wrap plane while ∂χ wraps across it; "
-                          "the uniform bed with z periodic overfilled a cell at the wrap plane at 4.46 s (README)",
+                          "the uniform bed with z periodic overfilled a cell at the wrap plane at 4.46 s (docs/measurements.md)",
                           stacklevel=2)
         self.outlet_facet = np.zeros(geom.n_facets, dtype=np.bool_)
         if settings.outlet_facets is not None:

@@ -32,8 +32,10 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
     Garg's corrections are not momentum-conserving: a rebound pushes the parcel without pushing
     the pack back, and case 1a takes the pack to be at rest, held by a wall.  Every rule's impulse
     ((1 + e1)(U − u), (e2 − 1) u, −(1 + e1) u) points along D or is nil, whatever u and U
-    (`test_gargs_rules_only_ever_push_away_from_the_pack`): A_coll repels parcels from the packs,
-    and under gravity more of them bounce above a pack than below it, so its net force points up.  That is right for a
+    (`test_gargs_rules_only_ever_push_away_from_the_pack`): A_coll repels parcels from the packs, and
+    its net force is the imbalance between the parcels met above and below them: up in the uniform
+    bed under Garg, frozen, parcels falling onto packs (+0.026 of its weight over 1.5–3 s), down under
+    exa-garg, the gas driving parcels up into them (−0.080; docs/measurements.md).  That is right for a
     bed resting on a floor, which passes the push on to the wall; a pack that rests on nothing
     (in a fluidized bed cells reach ε_cp only by parcel-count noise) cannot give that momentum,
     and there the rebounds were a spurious body force carrying ~8 % of the uniform bed's weight
