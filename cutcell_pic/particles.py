@@ -541,7 +541,7 @@ class ParticlePhase:
             # g-components up to ~2e-15, the gmsh cylinder's triangles (1 cm) up to 0.02; as seats they
             # held every pack along the side walls (the rotated bed: 142 cells, 3.5 % of its weight; the
             # cylinder bed: 5.8 %), where the aligned box's walls hold none.  Real seats are far steeper:
-            # the hopper's cone 0.47, a cell where the floor meets a side wall ≥ 0.3
+            # the hopper's cone 0.47, the cylinder bed's cells where its floor meets its wall ≥ 0.1
             seat = (self.cells.wall_area > 0) & (self.cells.wall_normal @ down > SEAT_SLOPE) & ~self.outlet_cell
             for d in range(3):
                 side = 0 if g[d] < 0 else 1
