@@ -468,6 +468,14 @@ class GasSolver:
                 idx[d] = 0 if side == 0 else -1
                 yield d, side, tuple(idx)
 
+    def held_box_faces(self) -> list:
+        """Per axis d, a mask of the box d-faces whose velocity the gas holds fixed (walls: zero; inlets:
+        U/ε_g): no gas momentum there takes drag (`ParticlePhase` closes them to the parcels)."""
+        held = [np.zeros(face_shape(self.grid.shape, d), dtype=bool) for d in range(3)]
+        for d, side, idx in self._box_faces():
+            held[d][idx] = ~self.outflow[d][idx]
+        return held
+
     def _apply_boundary_velocity(self, u, eps_f):
         """Known face velocities on box faces: walls 0, inflow U/ε_g into the domain."""
         for d, side, idx in self._box_faces():

@@ -128,7 +128,8 @@ class Scene:
                                parcels_per_cell=s.parcels_per_cell, n_parcels=s.parcels,
                                rng=np.random.default_rng(self.seed), velocity=s.velocity,
                                eps_cp=self.particles.stress.eps_cp)
-        phase = ParticlePhase(cells, geom, settings, periodic=self.periodic, threads=threads)
+        phase = ParticlePhase(cells, geom, settings, periodic=self.periodic, threads=threads,
+                              held_faces=gas.held_box_faces())
         for inlet in self.particles.inlets:
             if inlet.face is None:
                 continue

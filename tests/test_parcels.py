@@ -412,6 +412,43 @@ def test_deposit_conserves_drag(name, threshold):
         assert abs(float((beta_vs[d] * phase.face_volume[d]).sum()) - coef @ parcels.velocity[:, d]) <= 1e-12 * scale
 
 
+def test_box_faces_the_gas_holds_take_no_drag():
+    """On a box-face wall or inlet the gas's velocity is held (0, U/ε_g), so drag deposited on such a face
+    reaches no gas momentum.  In a box with x and z walls and a y inlet (outlet on top), 4000 parcels at random
+    points (six in seven in a cell against a held face) with random drag coefficients: per direction d,
+    Σ β_f V_f over the faces whose gas momentum is solved or that let gas out (`GasSolver.active`, `outflow`)
+    is Σ_p β̃_p V_p to 1e-12, and so is Σ (β v_s)_f V_f.  With the held faces open to the parcels (no
+    ``held_faces``) a parcel in a cell against one, s cells from it, put 1 − s of its drag on it, which no gas
+    took: ½ · 2/n_d of the whole along x and z (walls both sides), ½ · 1/n_y along y (the inlet), to
+    sampling noise."""
+    grid = cp.Grid((0, 0, 0), (0.04, 0.06, 0.03), (4, 6, 3))
+    geom = cp.empty_geometry()
+    cells = cp.cut_cells(grid, geom)
+    walls = [cp.Wall(face, slip=True) for face in ("x-", "x+", "z-", "z+")]
+    gas = cp.GasSolver(cells, geom, cp.GasProperties(density=RHO_G, viscosity=MU_AIR), gravity=(0, -G, 0),
+                       boundaries=walls + [cp.Inflow("y-", velocity=0.5), cp.PressureOutlet("y+", 0.0)])
+    rng = np.random.default_rng(5)
+    n = 4000
+    parcels = Parcels(rng.uniform(grid.lo, grid.hi, (n, 3)), rng.normal(0.0, 1.0, (n, 3)), 5e-4, 2500.0,
+                      rng.uniform(1, 3, n))
+    parcels.drag[:] = rng.uniform(1e3, 1e5, n)
+    coef = parcels.drag * parcels.volume
+    for held_faces in (gas.held_box_faces(), None):
+        phase = ParticlePhase(cells, geom, ParticleSettings(stress=NO_STRESS), held_faces=held_faces)
+        _, _, beta, beta_vs = phase.deposit(parcels)
+        for d in range(3):
+            felt = gas.active[d] | gas.outflow[d]
+            taken = float((beta[d] * phase.face_volume[d])[felt].sum())
+            if held_faces is None:
+                lost = 0.5 * (1 if d == 1 else 2) / grid.shape[d]
+                assert 1.0 - taken / coef.sum() == pytest.approx(lost, abs=0.02), d
+            else:
+                assert taken == pytest.approx(coef.sum(), rel=1e-12), d
+                taken_v = float((beta_vs[d] * phase.face_volume[d])[felt].sum())
+                scale = float((coef * np.abs(parcels.velocity[:, d])).sum())
+                assert abs(taken_v - coef @ parcels.velocity[:, d]) <= 1e-12 * scale, d
+
+
 @pytest.mark.parametrize("name,threshold", CASES)
 def test_advance_deposits_what_a_full_deposit_gives(name, threshold):
     """`advance` scatters each parcel at its new position as it moves it: the fields that
