@@ -28,8 +28,8 @@ from scipy.sparse.csgraph import reverse_cuthill_mckee
 from threadpoolctl import ThreadpoolController
 
 from . import _gas_kernels as K
-from .boundary import (INFLOW, OUTFLOW, WALL_SLIP, BoundaryError, Inflow, PressureOutlet, SurfaceInflow,
-                       SurfaceOutlet, Wall, box_face_patches, face_axis_side, resolve_facets)
+from .boundary import (INFLOW, OUTFLOW, WALL_NOSLIP, WALL_SLIP, BoundaryError, Inflow, PressureOutlet,
+                       SurfaceInflow, SurfaceOutlet, Wall, box_face_patches, face_axis_side, resolve_facets)
 from .cutcell import CutCells
 from .errors import CutCellPicError
 from .geometry import Geometry
@@ -468,13 +468,13 @@ class GasSolver:
                 idx[d] = 0 if side == 0 else -1
                 yield d, side, tuple(idx)
 
-    def held_box_faces(self) -> list:
-        """Per axis d, a mask of the box d-faces whose velocity the gas holds fixed (walls: zero; inlets:
-        U/ε_g): no gas momentum there takes drag (`ParticlePhase` closes them to the parcels)."""
-        held = [np.zeros(face_shape(self.grid.shape, d), dtype=bool) for d in range(3)]
+    def box_wall_faces(self) -> list:
+        """Per axis d, a mask of the d-faces that are box-face walls for the gas: there its velocity is
+        held at zero, so no gas momentum takes drag (`ParticlePhase` closes them to the parcels)."""
+        walls = [np.zeros(face_shape(self.grid.shape, d), dtype=bool) for d in range(3)]
         for d, side, idx in self._box_faces():
-            held[d][idx] = ~self.outflow[d][idx]
-        return held
+            walls[d][idx] = np.isin(self.box_kind[(d, side)], (WALL_NOSLIP, WALL_SLIP))
+        return walls
 
     def _apply_boundary_velocity(self, u, eps_f):
         """Known face velocities on box faces: walls 0, inflow U/ε_g into the domain."""

@@ -281,7 +281,7 @@ class ParticlePhase:
     ``threads`` threads (see the module's docstring: one thread by default)."""
 
     def __init__(self, cells: CutCells, geom, settings: ParticleSettings = ParticleSettings(), periodic=(),
-                 threads: int = 1, held_faces=None):
+                 threads: int = 1, wall_faces=None):
         if int(threads) != threads or threads < 1:
             raise ValueError(f"threads must be a whole number of at least 1, not {threads!r}")
         self.threads = int(threads)
@@ -299,7 +299,7 @@ class ParticlePhase:
         self.kappa = cells.volume_fraction
         self.fluid_volume = cells.fluid_volume
         self.aperture = cells.area_fraction
-        self.nodes = node_masks(self.kappa, *self._face_lattices(held_faces))
+        self.nodes = node_masks(self.kappa, *self._face_lattices(wall_faces))
         self.interior = interior_cells(self.kappa, *self.aperture)
         self.clearance = wall_clearance(cells.facet_ptr, self.kappa)
         self.everywhere = np.ones(self.kappa.shape, dtype=np.bool_)  # case 1a unrestricted (or not used)
@@ -356,18 +356,20 @@ class ParticlePhase:
         self.groups = _merged_groups(self.target)
         self.drag_pools = [_drag_pool(self.groups[0], self.face_volume[d], d, "xyz"[d] in periodic) for d in range(3)]
 
-    def _face_lattices(self, held_faces):
-        """The open areas of the faces the parcels read and deposit on.  ``held_faces`` (per axis a mask of
-        the box faces whose gas velocity is held fixed, walls and inlets: `GasSolver.held_box_faces`) are
-        closed, as an embedded wall's and a surface inlet's faces are, except on an axis one cell across
-        (2-D: the gas has no momentum along it).  Open, such a face took the drag of the parcels in its
-        cell, 1 − s of it at s cells from the face, which no gas momentum feels, and the parcels read
-        the held velocity there.  The uniform bed over 1–10 s (seeds 0 / 1): 0.995 / 0.996 of its weight
-        with them closed, 0.969 / 0.960 open, where the same box as an STL on the grid planes (the
-        cut-cell path) carries 0.990 / 0.998 (docs/measurements.md)."""
-        if held_faces is None:
+    def _face_lattices(self, wall_faces):
+        """The open areas of the faces the parcels read and deposit on.  ``wall_faces`` (per axis a mask of
+        the box-face walls, where the gas's velocity is held at zero: `GasSolver.box_wall_faces`) are
+        closed, as an embedded wall's faces are, except on an axis one cell across (2-D: the gas has no
+        momentum along it).  Open, a wall face took the drag of the parcels in its cell, 1 − s of it at s
+        cells from the wall, which no gas momentum feels, and the parcels read u = 0 there: the uniform
+        bed, 4 cells deep, has half its cells against a z wall.  Its 3 s Δp over t ≥ 1.5 s went from
+        0.977 to 0.997 (four seeds).  A box inlet stays open: the parcels there read the inflow, and the
+        monitored Δp carries the lowest layer out to the floor for the drag its face takes
+        (`Scene.pressure_drop_weights`); closed as well, that carry counted ~2 % of the weight twice
+        (docs/measurements.md)."""
+        if wall_faces is None:
             return self.aperture
-        return [np.where(held, 0.0, a) if n > 1 else a for a, held, n in zip(self.aperture, held_faces, self.shape)]
+        return [np.where(wall, 0.0, a) if n > 1 else a for a, wall, n in zip(self.aperture, wall_faces, self.shape)]
 
     def inject(self, parcels: Parcels, dt: float, rng) -> int:
         """Add the parcels the inlets deliver during ``dt`` (fractional parcels carry over)."""

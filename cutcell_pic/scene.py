@@ -129,7 +129,7 @@ class Scene:
                                rng=np.random.default_rng(self.seed), velocity=s.velocity,
                                eps_cp=self.particles.stress.eps_cp)
         phase = ParticlePhase(cells, geom, settings, periodic=self.periodic, threads=threads,
-                              held_faces=gas.held_box_faces())
+                              wall_faces=gas.box_wall_faces())
         for inlet in self.particles.inlets:
             if inlet.face is None:
                 continue

@@ -412,15 +412,14 @@ def test_deposit_conserves_drag(name, threshold):
         assert abs(float((beta_vs[d] * phase.face_volume[d]).sum()) - coef @ parcels.velocity[:, d]) <= 1e-12 * scale
 
 
-def test_box_faces_the_gas_holds_take_no_drag():
-    """On a box-face wall or inlet the gas's velocity is held (0, U/ε_g), so drag deposited on such a face
-    reaches no gas momentum.  In a box with x and z walls and a y inlet (outlet on top), 4000 parcels at random
-    points (six in seven in a cell against a held face) with random drag coefficients: per direction d,
-    Σ β_f V_f over the faces whose gas momentum is solved or that let gas out (`GasSolver.active`, `outflow`)
-    is Σ_p β̃_p V_p to 1e-12, and so is Σ (β v_s)_f V_f.  With the held faces open to the parcels (no
-    ``held_faces``) a parcel in a cell against one, s cells from it, put 1 − s of its drag on it, which no gas
-    took: ½ · 2/n_d of the whole along x and z (walls both sides), ½ · 1/n_y along y (the inlet), to
-    sampling noise."""
+def test_box_face_walls_take_no_drag():
+    """On a box-face wall the gas's velocity is held at zero, so drag deposited on such a face reaches no gas
+    momentum.  In a box with x and z walls and a y inlet (outlet on top), 4000 parcels at random points with
+    random drag coefficients: along x and z, Σ β_f V_f over the faces whose gas momentum is solved
+    (`GasSolver.active`) is Σ_p β̃_p V_p to 1e-12, and so is Σ (β v_s)_f V_f.  With the walls open to the
+    parcels (no ``wall_faces``) a parcel in a wall cell, s cells from the wall, put 1 − s of its drag on it,
+    which no gas took: ½ · 2/n_d of the whole, to sampling noise.  The inlet stays open either way (½ · 1/n_y
+    of the y drag on it, which the Δp taps carry out to the floor)."""
     grid = cp.Grid((0, 0, 0), (0.04, 0.06, 0.03), (4, 6, 3))
     geom = cp.empty_geometry()
     cells = cp.cut_cells(grid, geom)
@@ -433,13 +432,13 @@ def test_box_faces_the_gas_holds_take_no_drag():
                       rng.uniform(1, 3, n))
     parcels.drag[:] = rng.uniform(1e3, 1e5, n)
     coef = parcels.drag * parcels.volume
-    for held_faces in (gas.held_box_faces(), None):
-        phase = ParticlePhase(cells, geom, ParticleSettings(stress=NO_STRESS), held_faces=held_faces)
+    for wall_faces in (gas.box_wall_faces(), None):
+        phase = ParticlePhase(cells, geom, ParticleSettings(stress=NO_STRESS), wall_faces=wall_faces)
         _, _, beta, beta_vs = phase.deposit(parcels)
         for d in range(3):
             felt = gas.active[d] | gas.outflow[d]
             taken = float((beta[d] * phase.face_volume[d])[felt].sum())
-            if held_faces is None:
+            if wall_faces is None or d == 1:
                 lost = 0.5 * (1 if d == 1 else 2) / grid.shape[d]
                 assert 1.0 - taken / coef.sum() == pytest.approx(lost, abs=0.02), d
             else:
