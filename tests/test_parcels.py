@@ -415,8 +415,8 @@ def test_deposit_conserves_drag(name, threshold):
 def test_box_face_walls_take_no_drag():
     """On a box-face wall the gas's velocity is held at zero, so drag deposited on such a face reaches no gas
     momentum.  In a box with x and z walls and a y inlet (outlet on top), 4000 parcels at random points with
-    random drag coefficients: along x and z, Σ β_f V_f over the faces whose gas momentum is solved
-    (`GasSolver.active`) is Σ_p β̃_p V_p to 1e-12, and so is Σ (β v_s)_f V_f.  With the walls open to the
+    random drag coefficients: along x and z, Σ β_f V_f over the faces whose gas momentum is solved or that let
+    gas out (`GasSolver.active`, `outflow`) is Σ_p β̃_p V_p to 1e-12, and so is Σ (β v_s)_f V_f.  With the walls open to the
     parcels (no ``wall_faces``) a parcel in a wall cell, s cells from the wall, put 1 − s of its drag on it,
     which no gas took: ½ · 2/n_d of the whole, to sampling noise.  The inlet stays open either way (½ · 1/n_y
     of the y drag on it, which the Δp taps carry out to the floor)."""

@@ -7,8 +7,8 @@ With Garg's model and the case 1a "always rebound" fix the bed must hold close p
 (`GasSolver.box_wall_faces`) a wall cell's parcels crowd now and then into its half next to the
 wall, where they deposit on it alone.  This test's realization reaches 0.677 (1.13 ε_cp) at
 4.8–5.0 s in the wall cell (0, 4), its 110 parcels in it all along; run on to 8 s, it peaks at
-0.695 (1.16 ε_cp) at 5.04 s and is back to 0.62 by 5.5 s.  Seeds 1–7 reach 0.623–0.635 (with those
-faces open: 0.620–0.629 over the same eight seeds).
+0.695 (1.16 ε_cp) at 5.04 s and is back to 0.62 by 5.5 s.  Seeds 1–7 (5–6 s runs) reach 0.623–0.635
+(with those faces open: 0.620–0.629 over the same eight seeds).
 Without the fix — and with Snider's limiter at MFIX-PIC's defaults
 (P_s = 100 Pa, β = 3, γ = 0.85) — the model cannot sustain the packing, the failure the seed
 reports: the bed overpacks far beyond ε_cp when the falling suspension lands.  The exa-garg
