@@ -299,7 +299,8 @@ class ParticlePhase:
         self.kappa = cells.volume_fraction
         self.fluid_volume = cells.fluid_volume
         self.aperture = cells.area_fraction
-        self.nodes = node_masks(self.kappa, *self._face_lattices(wall_faces))
+        self.face_lattice = self._face_lattices(wall_faces)
+        self.nodes = node_masks(self.kappa, *self.face_lattice)
         self.interior = interior_cells(self.kappa, *self.aperture)
         self.clearance = wall_clearance(cells.facet_ptr, self.kappa)
         self.everywhere = np.ones(self.kappa.shape, dtype=np.bool_)  # case 1a unrestricted (or not used)
@@ -354,7 +355,10 @@ class ParticlePhase:
         group = np.bincount(self.target[fluid], weights=cells.fluid_volume.ravel()[fluid], minlength=grid.n_cells)
         self.group_fluid = np.where(fluid, group[np.maximum(self.target, 0)], 0.0)
         self.groups = _merged_groups(self.target)
-        self.drag_pools = [_drag_pool(self.groups[0], self.face_volume[d], d, "xyz"[d] in periodic) for d in range(3)]
+        # a group's drag goes back to the faces open to the parcels only: a closed face's control volume
+        # (a floor face under a cut cell, ½ κ V) took its share, which no gas momentum felt
+        self.drag_pools = [_drag_pool(self.groups[0], np.where(self.face_lattice[d] > 0, self.face_volume[d], 0.0), d,
+                                      "xyz"[d] in periodic) for d in range(3)]
 
     def _face_lattices(self, wall_faces):
         """The open areas of the faces the parcels read and deposit on.  ``wall_faces`` (per axis a mask of
@@ -364,9 +368,8 @@ class ParticlePhase:
         cells from the wall, which no gas momentum feels, and the parcels read u = 0 there: the uniform
         bed, 4 cells deep, has half its cells against a z wall.  Its 3 s Δp over t ≥ 1.5 s went from
         0.977 to 0.997 (four seeds).  A box inlet stays open: the parcels there read the inflow, and the
-        monitored Δp carries the lowest layer out to the floor for the drag its face takes
-        (`Scene.pressure_drop_weights`); closed as well, that carry counted ~2 % of the weight twice
-        (docs/measurements.md)."""
+        monitored Δp carries the lowest layer out to the floor for the drag its face takes, where the
+        face is open (`Scene.pressure_drop_monitor`, which reads this lattice)."""
         if wall_faces is None:
             return self.aperture
         return [np.where(wall, 0.0, a) if n > 1 else a for a, wall, n in zip(self.aperture, wall_faces, self.shape)]

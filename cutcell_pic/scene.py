@@ -140,15 +140,25 @@ class Scene:
             raise ParcelError("seeded parcels outside the fluid")
         return cells, gas, MPPIC(gas, phase, parcels, parcel_cfl=self.parcel_cfl, seed=self.seed), parcels
 
-    def pressure_drop_weights(self, cells) -> tuple[np.ndarray, float]:
-        """(w, head): the monitored pressure drop is Σ w p − head [Pa].
+    def pressure_drop_monitor(self, cells, open_faces=None) -> "PressureDrop":
+        """The monitored pressure drop, a `PressureDrop` of the cell pressures (and solids fractions).
 
         Each tap averages the cell pressures with fluid-volume weights (`pressure_taps`).  With the
-        default taps (the lowest and the highest fluid layer along gravity) each layer's pressure
-        is carried linearly out to its box face, p_face = (3 p_0 − p_1)/2 where the next layer
-        inward holds fluid, and the gas's own head ρ_g |g| H between the two faces is taken off:
-        what is left is the weight the gas carries, to set against the buoyant bed weight per area
-        (the cell-centre layers miss the solids in the lowest half cell, ~2 %)."""
+        default taps (the lowest and the highest fluid layer along gravity) each layer's cell is carried
+        out towards its outer face, p_tap = p_0 + ½ c (p_0 − p_1), where the next cell inward holds
+        fluid, and the gas's own head ρ_g |g| between the taps (each ½ c h beyond its layer's centres)
+        is taken off, to set what is left against the buoyant bed weight per area.  The carry c is what
+        the layer's outer half cell adds to the parcels' support that p_0 − p_1 does not hold:
+          * c = 1 where the face is open to the parcels (``open_faces``: per axis the open areas as the
+            parcels see them, `ParticlePhase.face_lattice`; default the cut cells' apertures), as at a
+            box inlet: the drag of the parcels in the half cell lands on the face, where no gas
+            momentum takes it, and they read the next face's gradient over the whole cell;
+          * c = ε_s (the cell's solids fraction) where it is closed, as under a surface inlet on a grid
+            plane: that drag is already in p_0 − p_1 (so c = 1 counted it twice, ~2 % of the weight),
+            but the parcels in the half cell still read that gradient, which no gas momentum balances.
+        Both are the discrete momentum balance of gas and parcels: exact for a bed held in the gas
+        (tests/test_simulation.py), and the stress budget's floor share went to ~0 under the surface
+        inlets (docs/measurements.md)."""
         g = np.asarray(self.gravity, dtype=float)
         down = g / np.linalg.norm(g) if np.any(g) else np.array([1.0, 0.0, 0.0])  # as `end_layers` orders them
         taps = self.pressure_taps if self.pressure_taps is not None else self._end_layer_centres(cells)
@@ -165,16 +175,18 @@ class Scene:
             weights.append((w / w.sum()).reshape(cells.volume_fraction.shape))
         low, high = weights
         if self.pressure_taps is not None or not np.any(g):
-            return low - high, 0.0
+            return PressureDrop(low - high)
         axis, first, last = self.end_layers(cells)
+        faces = (cells.area_fraction if open_faces is None else open_faces)[axis] > 0
         inward = 1 if first < last else -1
-        total = np.zeros(low.shape)
+        h = cells.grid.spacing[axis]
+        ends = []
         for w, step, sign in ((low, inward, 1.0), (high, -inward, -1.0)):
-            # Σ w (3 p − p_inner)/2 where the next cell inward holds fluid, Σ w p elsewhere
             carried = w * np.roll(cells.volume_fraction > 0, -step, axis=axis)
-            total += sign * (w + 0.5 * carried - 0.5 * np.roll(carried, step, axis=axis))
-        height = (abs(last - first) + 1) * cells.grid.spacing[axis]
-        return total, self.gas.density * float(np.linalg.norm(g)) * height
+            outer_open = faces[_layer_slice(axis, step)]  # each cell's face away from the interior
+            ends.append((sign * w, sign * 0.5 * carried * outer_open, sign * 0.5 * carried * ~outer_open, step))
+        return PressureDrop(sum(e[0] for e in ends), axis, ends, self.gas.density * float(np.linalg.norm(g)),
+                            abs(last - first) * h, h)
 
     def bed_cross_section(self, cells) -> float:
         """The area [m²] that carries the bed's weight: ``cross_section``, or the lowest fluid layer's
@@ -201,6 +213,38 @@ class Scene:
             point[axis] = self.grid.lo[axis] + (layer + 0.5) * self.grid.spacing[axis]
             points.append(point)
         return points
+
+
+@dataclass(frozen=True)
+class PressureDrop:
+    """Δp = Σ w p + Σ_ends (q_open + q_closed ε_s)(p − p_inner) − ρ_g |g| (H + Σ_ends ½ c h) [Pa]: the
+    taps' cell weights w (signed: + low, − high), per end the carry weights q (½ w, signed, where the
+    outer face is open or closed: `Scene.pressure_drop_monitor`) towards the next cell inward along
+    ``axis`` (``step``), the gas's specific weight ρ_g |g|, the distance H between the end layers'
+    centres and the cell height h.  Without ends (taps the scene places) Δp = Σ w p."""
+
+    weights: np.ndarray
+    axis: int = 0
+    ends: tuple = ()
+    specific_weight: float = 0.0
+    height: float = 0.0
+    cell: float = 0.0
+
+    def __call__(self, p, eps_s=None) -> float:
+        dp = float(np.sum(self.weights * p))
+        distance = self.height
+        for _, q_open, q_closed, step in self.ends:
+            carry = q_open if eps_s is None else q_open + q_closed * eps_s
+            dp += float(np.sum(carry * (p - np.roll(p, -step, axis=self.axis))))
+            distance += self.cell * float(np.abs(carry).sum())  # a tap ½ c h beyond its layer's centre
+        return dp - self.specific_weight * distance
+
+
+def _layer_slice(axis: int, step: int):
+    """Index of the faces of ``axis`` that bound each cell on the side opposite ``step`` (face i lies below cell i)."""
+    idx = [slice(None)] * 3
+    idx[axis] = slice(None, -1) if step > 0 else slice(1, None)
+    return tuple(idx)
 
 
 def _on_staircase(facets, geom, parent):

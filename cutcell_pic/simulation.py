@@ -46,7 +46,8 @@ class Simulation:
         self.threads = threads
         self.cells, self.gas, self.mppic, self.parcels = scene.build(threads=threads)
         self.state = self.mppic.initial_state() if self.mppic else self.gas.initial_state()
-        self.tap_weights, self.tap_head = scene.pressure_drop_weights(self.cells)
+        self.pressure_monitor = scene.pressure_drop_monitor(self.cells,
+                                                            self.mppic.particles.face_lattice if self.mppic else None)
         self.mass_out = 0.0
         self.next_output = 0.0
         self.output_index = 0
@@ -61,8 +62,8 @@ class Simulation:
         return float(buoyant.sum() * np.linalg.norm(self.scene.gravity) / self.scene.bed_cross_section(self.cells))
 
     def pressure_drop(self) -> float:
-        """The monitored pressure drop [Pa] (`Scene.pressure_drop_weights`)."""
-        return float(np.sum(self.tap_weights * self.state.p) - self.tap_head)
+        """The monitored pressure drop [Pa] (`Scene.pressure_drop_monitor`), with the solids fractions last deposited."""
+        return self.pressure_monitor(self.state.p, self.mppic.fields[0] if self.mppic and self.mppic.fields else None)
 
     # ---------------------------------------------------------------------- the loop
     def run(self, t_end: float | None = None, restart: str | None = None) -> dict:

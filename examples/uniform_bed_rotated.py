@@ -6,9 +6,10 @@ is the aligned bed's, only the grid sees the four side walls at an angle, so the
 round the bed (the 2 cm depth is four cells across at 30°).  Gas enters through the box's bottom
 facets (`SurfaceInflow`) and leaves through its top facets (`SurfaceOutlet`); gas and parcels slip
 on the facets.  The pressure drop is measured as in the aligned bed (the default taps: the lowest
-and highest fluid layers carried out to the bottom and top planes, gas head taken off).  Must carry
-the aligned bed's time-averaged pressure drop within 2 % (3 s, seeds 0 / 1: 0.996 / 0.993 against
-0.981 / 0.979 × bed weight).
+and highest fluid layers carried out towards the bottom and top planes, gas head taken off; the
+floor's face is closed here, so the carry is the parcels' pressure force alone: `Scene.pressure_drop_monitor`).
+Must carry the aligned bed's time-averaged pressure drop within 2 % (3 s, seeds 0 / 1: 0.985 / 0.983
+against 1.003 / 0.994 × bed weight, −1.8 % / −1.1 %).
 (Tilting the box in its 10 × 50 plane with gravity instead puts the inlet facets across cells,
 where the gas solver is unstable: see tests/test_scenes.py.)
 

@@ -399,17 +399,21 @@ def test_deposit_conserves_momentum(name, threshold):
 @pytest.mark.parametrize("name,threshold", CASES)
 def test_deposit_conserves_drag(name, threshold):
     """Same parcels with random drag coefficients β̃_p: per direction d, Σ_faces β_f V_f is compared with
-    Σ_p β̃_p V_p and Σ_faces (β v_s)_f V_f with Σ_p β̃_p V_p v_p,d (1e-12; V_f the face control volumes):
-    the gas gets back all the drag the parcels feel."""
+    Σ_p β̃_p V_p and Σ_faces (β v_s)_f V_f with Σ_p β̃_p V_p v_p,d (1e-12; V_f the face control volumes),
+    summed over the open faces only: the gas gets back all the drag the parcels feel.  (A merged group's
+    drag, handed back by control volume, also went to its closed faces, which have one: 0.4 % of the
+    rotated bed's vertical drag and 0.7 % of the cylinder bed's, on their floors.)"""
     geom, cells, parcels = dense_wall_parcels(name, threshold)
     parcels.drag[:] = np.random.default_rng(9).uniform(1e3, 1e5, len(parcels))
     phase = ParticlePhase(cells, geom)
     _, _, beta, beta_vs = phase.deposit(parcels)
     coef = parcels.drag * parcels.volume
     for d in range(3):
-        assert float((beta[d] * phase.face_volume[d]).sum()) == pytest.approx(coef.sum(), rel=1e-12)
+        open_face = cells.area_fraction[d] > 0
+        assert float((beta[d] * phase.face_volume[d])[open_face].sum()) == pytest.approx(coef.sum(), rel=1e-12)
         scale = float((coef * np.abs(parcels.velocity[:, d])).sum())
-        assert abs(float((beta_vs[d] * phase.face_volume[d]).sum()) - coef @ parcels.velocity[:, d]) <= 1e-12 * scale
+        taken = float((beta_vs[d] * phase.face_volume[d])[open_face].sum())
+        assert abs(taken - coef @ parcels.velocity[:, d]) <= 1e-12 * scale
 
 
 def test_box_face_walls_take_no_drag():
