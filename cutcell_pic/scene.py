@@ -182,10 +182,10 @@ class Scene:
         h = cells.grid.spacing[axis]
         ends = []
         for w, step, sign in ((low, inward, 1.0), (high, -inward, -1.0)):
-            carried = w * np.roll(cells.volume_fraction > 0, -step, axis=axis)
+            carried = sign * 0.5 * w * np.roll(cells.volume_fraction > 0, -step, axis=axis)
             outer_open = faces[_layer_slice(axis, step)]  # each cell's face away from the interior
-            ends.append((sign * w, sign * 0.5 * carried * outer_open, sign * 0.5 * carried * ~outer_open, step))
-        return PressureDrop(sum(e[0] for e in ends), axis, ends, self.gas.density * float(np.linalg.norm(g)),
+            ends.append((carried * outer_open, carried * ~outer_open, step))
+        return PressureDrop(low - high, axis, tuple(ends), self.gas.density * float(np.linalg.norm(g)),
                             abs(last - first) * h, h)
 
     def bed_cross_section(self, cells) -> float:
@@ -217,11 +217,11 @@ class Scene:
 
 @dataclass(frozen=True)
 class PressureDrop:
-    """Δp = Σ w p + Σ_ends (q_open + q_closed ε_s)(p − p_inner) − ρ_g |g| (H + Σ_ends ½ c h) [Pa]: the
-    taps' cell weights w (signed: + low, − high), per end the carry weights q (½ w, signed, where the
-    outer face is open or closed: `Scene.pressure_drop_monitor`) towards the next cell inward along
-    ``axis`` (``step``), the gas's specific weight ρ_g |g|, the distance H between the end layers'
-    centres and the cell height h.  Without ends (taps the scene places) Δp = Σ w p."""
+    """Δp = Σ w p + Σ_ends q (p − p_inner) − ρ_g |g| (H + h Σ_ends |q|) [Pa], q = q_open + q_closed ε_s: the
+    taps' cell weights w (+ low, − high), per end (q_open, q_closed, step) the carry weights ½ w (signed as
+    w) where the outer face is open or closed (`Scene.pressure_drop_monitor`) towards the next cell
+    inward, ``step`` along ``axis``; the gas's specific weight ρ_g |g|, the distance H between the end
+    layers' centres and the cell height h.  Without ends (taps the scene places) Δp = Σ w p."""
 
     weights: np.ndarray
     axis: int = 0
@@ -233,7 +233,7 @@ class PressureDrop:
     def __call__(self, p, eps_s=None) -> float:
         dp = float(np.sum(self.weights * p))
         distance = self.height
-        for _, q_open, q_closed, step in self.ends:
+        for q_open, q_closed, step in self.ends:
             carry = q_open if eps_s is None else q_open + q_closed * eps_s
             dp += float(np.sum(carry * (p - np.roll(p, -step, axis=self.axis))))
             distance += self.cell * float(np.abs(carry).sum())  # a tap ½ c h beyond its layer's centre
