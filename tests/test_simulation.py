@@ -168,8 +168,8 @@ def test_pressure_drop_is_the_weight_the_gas_carries(floor):
     points = np.stack(np.meshgrid(*sub, indexing="ij"), axis=-1).reshape(-1, 3)
     parcels = cp.Parcels(points, np.tile([0.0, -1.0, 0.0], (len(points), 1)), 1e-3, 2500.0, 70.0)
     parcels.drag[:] = 2e4
-    eps_s, _, beta, beta_vs = mppic.particles.deposit(parcels)
-    v_face = [np.where(b > 0, bv / np.where(b > 0, b, 1.0), 0.0) for b, bv in zip(beta, beta_vs)]
+    mppic.parcels = parcels
+    eps_s, _, beta, v_face = mppic.deposit()
     state = gas.initial_state(eps_g=1.0 - eps_s)
     for _ in range(3):
         gas.step(state, 1e-3, eps_g=1.0 - eps_s, beta=beta, v_s=v_face, eps_dt=1e-3)
