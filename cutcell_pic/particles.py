@@ -745,7 +745,8 @@ def _pack_cells(out, eps_s, v_s):
 def _drag_pool(group_of, face_volume, d, periodic):
     """The half faces of the cells in merged small-cell groups along axis d, for `_face_fields`.
 
-    ``group_of``: each cell's merged group (`_merged_groups`; −1 for a cell alone).  Each d-face is
+    ``group_of``: each cell's merged group (`_merged_groups`; −1 for a cell alone); ``face_volume``: the
+    d-faces' control volumes, 0 where a face is closed to the parcels (it gets none of the pool).  Each d-face is
     split between its two cells, half each (a box-end face wholly to its cell; on a periodic axis
     the two end faces are one face and stay half each).  Returns (flat face index, share s, group
     id, s V_f / Q_g) per half face, with Q_g the group's Σ s V_f, ``keep`` per face, the share

@@ -140,7 +140,7 @@ class Scene:
             raise ParcelError("seeded parcels outside the fluid")
         return cells, gas, MPPIC(gas, phase, parcels, parcel_cfl=self.parcel_cfl, seed=self.seed), parcels
 
-    def pressure_drop_monitor(self, cells, open_faces=None) -> "PressureDrop":
+    def pressure_drop_monitor(self, cells, open_faces) -> "PressureDrop":
         """The monitored pressure drop, a `PressureDrop` of the cell pressures (and solids fractions).
 
         Each tap averages the cell pressures with fluid-volume weights (`pressure_taps`).  With the
@@ -150,15 +150,16 @@ class Scene:
         is taken off, to set what is left against the buoyant bed weight per area.  The carry c is what
         the layer's outer half cell adds to the parcels' support that p_0 − p_1 does not hold:
           * c = 1 where the face is open to the parcels (``open_faces``: per axis the open areas as the
-            parcels see them, `ParticlePhase.face_lattice`; default the cut cells' apertures), as at a
+            parcels see them, `ParticlePhase.face_lattice`, where box walls are closed; in a gas-only
+            scene the cut cells' apertures, `CutCells.area_fraction`), as at a
             box inlet: the drag of the parcels in the half cell lands on the face, where no gas
             momentum takes it, and they read the next face's gradient over the whole cell;
           * c = ε_s (the cell's solids fraction) where it is closed, as under a surface inlet on a grid
-            plane: that drag is already in p_0 − p_1 (so c = 1 counted it twice, ~2 % of the weight),
+            plane: that drag is already in p_0 − p_1 (c = 1 counted it twice: ~1 % of the rotated bed's weight),
             but the parcels in the half cell still read that gradient, which no gas momentum balances.
         Both are the discrete momentum balance of gas and parcels: exact for a bed held in the gas
-        (tests/test_simulation.py), and the stress budget's floor share went to ~0 under the surface
-        inlets (docs/measurements.md)."""
+        (tests/test_simulation.py), and the stress budget's floor share under the rotated bed's surface
+        inlet went from +0.014 to +0.003 (docs/measurements.md)."""
         g = np.asarray(self.gravity, dtype=float)
         down = g / np.linalg.norm(g) if np.any(g) else np.array([1.0, 0.0, 0.0])  # as `end_layers` orders them
         taps = self.pressure_taps if self.pressure_taps is not None else self._end_layer_centres(cells)
@@ -177,7 +178,7 @@ class Scene:
         if self.pressure_taps is not None or not np.any(g):
             return PressureDrop(low - high)
         axis, first, last = self.end_layers(cells)
-        faces = (cells.area_fraction if open_faces is None else open_faces)[axis] > 0
+        faces = open_faces[axis] > 0
         inward = 1 if first < last else -1
         h = cells.grid.spacing[axis]
         ends = []
@@ -215,7 +216,7 @@ class Scene:
         return points
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PressureDrop:
     """Δp = Σ w p + Σ_ends q (p − p_inner) − ρ_g |g| (H + h Σ_ends |q|) [Pa], q = q_open + q_closed ε_s: the
     taps' cell weights w (+ low, − high), per end (q_open, q_closed, step) the carry weights ½ w (signed as

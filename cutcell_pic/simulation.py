@@ -46,8 +46,9 @@ class Simulation:
         self.threads = threads
         self.cells, self.gas, self.mppic, self.parcels = scene.build(threads=threads)
         self.state = self.mppic.initial_state() if self.mppic else self.gas.initial_state()
-        self.pressure_monitor = scene.pressure_drop_monitor(self.cells,
-                                                            self.mppic.particles.face_lattice if self.mppic else None)
+        self.pressure_monitor = scene.pressure_drop_monitor(
+            self.cells, self.mppic.particles.face_lattice if self.mppic else self.cells.area_fraction)
+        self.step_eps_s = None  # the solids fractions the last step's gas solve used
         self.mass_out = 0.0
         self.next_output = 0.0
         self.output_index = 0
@@ -62,8 +63,9 @@ class Simulation:
         return float(buoyant.sum() * np.linalg.norm(self.scene.gravity) / self.scene.bed_cross_section(self.cells))
 
     def pressure_drop(self) -> float:
-        """The monitored pressure drop [Pa] (`Scene.pressure_drop_monitor`), with the solids fractions last deposited."""
-        return self.pressure_monitor(self.state.p, self.mppic.fields[0] if self.mppic and self.mppic.fields else None)
+        """The monitored pressure drop [Pa] (`Scene.pressure_drop_monitor`), with the solids fractions the
+        pressure was solved with (and the parcels read its gradient with)."""
+        return self.pressure_monitor(self.state.p, self.step_eps_s)
 
     # ---------------------------------------------------------------------- the loop
     def run(self, t_end: float | None = None, restart: str | None = None) -> dict:
@@ -128,6 +130,7 @@ class Simulation:
         if self.mppic is None:
             return self.gas.step(self.state, dt)
         before = float(self.parcels.mass.sum())
+        self.step_eps_s = self.mppic.fields[0] if self.mppic.fields is not None else self.mppic.deposit()[0]
         info = self.mppic.step(self.state, dt)
         self.parcels = self.mppic.parcels
         added = self.parcels.mass[len(self.parcels) - info["parcels_added"]:].sum() if info["parcels_added"] else 0.0

@@ -6,8 +6,9 @@ is the aligned bed's, only the grid sees the four side walls at an angle, so the
 round the bed (the 2 cm depth is four cells across at 30°).  Gas enters through the box's bottom
 facets (`SurfaceInflow`) and leaves through its top facets (`SurfaceOutlet`); gas and parcels slip
 on the facets.  The pressure drop is measured as in the aligned bed (the default taps: the lowest
-and highest fluid layers carried out towards the bottom and top planes, gas head taken off; the
-floor's face is closed here, so the carry is the parcels' pressure force alone: `Scene.pressure_drop_monitor`).
+and highest fluid layers, gas head taken off), but its bottom and top faces are closed, so the taps
+carry each layer out by the parcels' pressure force alone, ½ ε_s (p_0 − p_1) (`Scene.pressure_drop_monitor`):
+at the top, with no solids there, not at all.
 Must carry the aligned bed's time-averaged pressure drop within 2 % (3 s, seeds 0 / 1: 0.985 / 0.983
 against 1.003 / 0.994 × bed weight, −1.8 % / −1.1 %).
 (Tilting the box in its 10 × 50 plane with gravity instead puts the inlet facets across cells,

@@ -142,31 +142,36 @@ def test_cli_seed_gives_other_random_numbers_and_repeats_itself(tmp_path):
     assert saved["threads"] == 2 and saved["status"] == "completed"
 
 
+@pytest.mark.parametrize("down", [-1, 1])
 @pytest.mark.parametrize("floor", ["inlet", "wall"])
-def test_pressure_drop_is_the_weight_the_gas_carries(floor):
+def test_pressure_drop_is_the_weight_the_gas_carries(floor, down):
     """Parcels held on a lattice (2 per cell and axis, the lowest 4 of 8 layers, ε_s = 0.29) fall at 1 m/s
-    through gas at rest over an open floor (a box inlet at 0 m/s) or a closed one (a wall): their drag is the
-    same in every column, so the gas stays at rest and its pressure balances that drag and its own weight.
-    The gas field carries Σ_p β̃_p V_p · 1 m/s (drag) + Σ_c D_c G_c (the pressure force the parcels read: D_c
-    their solids volume in cell c, G_c = −∂p/∂y as the mean of its open faces' differences, the lowest
-    layer's from its one interior face) − ρ_g |g| Σ_p V_p (buoyancy: the bed weight is buoyant); the
-    monitored Δp (`Scene.pressure_drop_monitor`) is that over the section to 1e-9.  Over the open floor an
-    eighth of the drag (half the lowest cell's) lies on the inlet's faces, which no gas momentum takes, and
-    the taps carry the lowest layer out by ½ (p_0 − p_1) for it and for the parcels' pressure force in the
-    half cell: with the lattice uniform in each cell, exactly.  Over the wall the lowest cell's drag is
-    already in p_0 − p_1 and the carry is ½ ε_s (p_0 − p_1), the pressure force alone: carried in full, as
-    the taps did, Δp read 12.9 % high here; not carried, 5.3 % low."""
-    floor_bc = cp.Inflow("y-", 0.0) if floor == "inlet" else cp.Wall("y-", slip=True)
-    scene = small_bed(grid=cp.Grid((0, 0, 0), (0.04, 0.08, 0.03), (4, 8, 3)),
+    through gas at rest over an open floor (a box inlet at 0 m/s) or a closed one (a wall), with gravity
+    along −y or +y: their drag is the same in every column, so the gas stays at rest and its pressure
+    balances that drag and its own weight.  The gas field carries Σ_p β̃_p V_p · 1 m/s (drag) + Σ_c D_c G_c
+    (the pressure force the parcels read: D_c their solids volume in cell c, G_c = −∂p/∂x_up as the mean of
+    its open faces' differences, the lowest layer's from its one interior face) − ρ_g |g| Σ_p V_p (buoyancy:
+    the bed weight is buoyant); the monitored Δp (`Scene.pressure_drop_monitor`, as `Simulation` builds it)
+    is that over the section to 1e-9.  Over the open floor an eighth of the drag (half the lowest cell's)
+    lies on the inlet's faces, which no gas momentum takes, and the taps carry the lowest layer out by
+    ½ (p_0 − p_1) for it and for the parcels' pressure force in the half cell: with the lattice uniform in
+    each cell, exactly.  Over the wall the lowest cell's drag is already in p_0 − p_1 and the carry is
+    ½ ε_s (p_0 − p_1), the pressure force alone: carried in full, as the taps did, Δp reads 12.9 % high
+    here; not carried, 5.3 % low."""
+    low, high = ("y-", "y+") if down < 0 else ("y+", "y-")
+    floor_bc = cp.Inflow(low, 0.0) if floor == "inlet" else cp.Wall(low, slip=True)
+    bed = ((0, 0, 0), (0.04, 0.04, 0.03)) if down < 0 else ((0, 0.04, 0), (0.04, 0.08, 0.03))
+    scene = small_bed(grid=cp.Grid((0, 0, 0), (0.04, 0.08, 0.03), (4, 8, 3)), gravity=(0.0, down * 9.81, 0.0),
                       boundaries=[cp.Wall(face, slip=True) for face in ("x-", "x+", "z-", "z+")]
-                      + [floor_bc, cp.PressureOutlet("y+", 0.0)],
-                      solids=cp.Solids(((0, 0, 0), (0.04, 0.04, 0.03)), 0.3, 1e-3, 2500.0, parcels_per_cell=8))
-    cells, gas, mppic, _ = scene.build()
-    monitor = scene.pressure_drop_monitor(cells, mppic.particles.face_lattice)
+                      + [floor_bc, cp.PressureOutlet(high, 0.0)],
+                      solids=cp.Solids(bed, 0.3, 1e-3, 2500.0, parcels_per_cell=8))
+    sim = cp.Simulation(scene, progress=False)
+    cells, gas, mppic = sim.cells, sim.gas, sim.mppic
     h = np.asarray(cells.grid.spacing)
     sub = [(np.arange(2 * n) + 0.5) * s / 2 for n, s in zip((4, 4, 3), h)]
+    sub[1] = sub[1] + (0.0 if down < 0 else 0.04)
     points = np.stack(np.meshgrid(*sub, indexing="ij"), axis=-1).reshape(-1, 3)
-    parcels = cp.Parcels(points, np.tile([0.0, -1.0, 0.0], (len(points), 1)), 1e-3, 2500.0, 70.0)
+    parcels = cp.Parcels(points, np.tile([0.0, down * 1.0, 0.0], (len(points), 1)), 1e-3, 2500.0, 70.0)
     parcels.drag[:] = 2e4
     mppic.parcels = parcels
     eps_s, _, beta, v_face = mppic.deposit()
@@ -174,10 +179,11 @@ def test_pressure_drop_is_the_weight_the_gas_carries(floor):
     for _ in range(3):
         gas.step(state, 1e-3, eps_g=1.0 - eps_s, beta=beta, v_s=v_face, eps_dt=1e-3)
     assert np.abs(state.u[1]).max() < 1e-9
-    face_gradient = (state.p[:, :-1] - state.p[:, 1:]) / h[1]  # −∂p/∂y on the interior y-faces
+    p_up = state.p if down < 0 else state.p[:, ::-1]  # along the upward direction
+    face_gradient = (p_up[:, :-1] - p_up[:, 1:]) / h[1]  # −∂p/∂x_up on the interior y-faces
     cell_gradient = np.concatenate([face_gradient[:, :1], 0.5 * (face_gradient[:, :-1] + face_gradient[:, 1:]),
                                     face_gradient[:, -1:]], axis=1)
-    solids = eps_s * cells.fluid_volume
+    solids = (eps_s * cells.fluid_volume) if down < 0 else (eps_s * cells.fluid_volume)[:, ::-1]
     carried = (float((parcels.drag * parcels.volume).sum()) * 1.0 + float((solids * cell_gradient).sum())
                - scene.gas.density * 9.81 * float(parcels.volume.sum())) / (0.04 * 0.03)
-    assert monitor(state.p, eps_s) == pytest.approx(carried, rel=1e-9)
+    assert sim.pressure_monitor(state.p, eps_s) == pytest.approx(carried, rel=1e-9)
