@@ -130,7 +130,7 @@ class Simulation:
         if self.mppic is None:
             return self.gas.step(self.state, dt)
         before = float(self.parcels.mass.sum())
-        self.step_eps_s = self.mppic.fields[0] if self.mppic.fields is not None else self.mppic.deposit()[0]
+        self.step_eps_s = self.mppic.fields[0]  # set since `initial_state` (and a restart's deposit)
         info = self.mppic.step(self.state, dt)
         self.parcels = self.mppic.parcels
         added = self.parcels.mass[len(self.parcels) - info["parcels_added"]:].sum() if info["parcels_added"] else 0.0
