@@ -468,13 +468,13 @@ class GasSolver:
                 idx[d] = 0 if side == 0 else -1
                 yield d, side, tuple(idx)
 
-    def box_wall_faces(self) -> list:
-        """Per axis d, a mask of the d-faces that are box-face walls for the gas: there its velocity is
-        held at zero, so no gas momentum takes drag (`ParticlePhase` closes them to the parcels)."""
-        walls = [np.zeros(face_shape(self.grid.shape, d), dtype=bool) for d in range(3)]
+    def closed_box_faces(self) -> list:
+        """Per axis d, a mask of the box faces where the gas's velocity is given, walls (0) and inlets
+        (U/ε_g): no gas momentum there takes drag, so `ParticlePhase` closes them to the parcels."""
+        closed = [np.zeros(face_shape(self.grid.shape, d), dtype=bool) for d in range(3)]
         for d, side, idx in self._box_faces():
-            walls[d][idx] = np.isin(self.box_kind[(d, side)], (WALL_NOSLIP, WALL_SLIP))
-        return walls
+            closed[d][idx] = np.isin(self.box_kind[(d, side)], (WALL_NOSLIP, WALL_SLIP, INFLOW))
+        return closed
 
     def _apply_boundary_velocity(self, u, eps_f):
         """Known face velocities on box faces: walls 0, inflow U/ε_g into the domain."""

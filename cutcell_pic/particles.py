@@ -281,7 +281,7 @@ class ParticlePhase:
     ``threads`` threads (see the module's docstring: one thread by default)."""
 
     def __init__(self, cells: CutCells, geom, settings: ParticleSettings = ParticleSettings(), periodic=(),
-                 threads: int = 1, wall_faces=None):
+                 threads: int = 1, closed_faces=None):
         if int(threads) != threads or threads < 1:
             raise ValueError(f"threads must be a whole number of at least 1, not {threads!r}")
         self.threads = int(threads)
@@ -299,7 +299,7 @@ class ParticlePhase:
         self.kappa = cells.volume_fraction
         self.fluid_volume = cells.fluid_volume
         self.aperture = cells.area_fraction
-        self.face_lattice = self._face_lattices(wall_faces)
+        self.face_lattice = self._face_lattices(closed_faces)
         self.nodes = node_masks(self.kappa, *self.face_lattice)
         self.interior = interior_cells(self.kappa, *self.aperture)
         self.clearance = wall_clearance(cells.facet_ptr, self.kappa)
@@ -360,19 +360,20 @@ class ParticlePhase:
         self.drag_pools = [_drag_pool(self.groups[0], np.where(self.face_lattice[d] > 0, self.face_volume[d], 0.0), d,
                                       "xyz"[d] in periodic) for d in range(3)]
 
-    def _face_lattices(self, wall_faces):
-        """The open areas of the faces the parcels read and deposit on.  ``wall_faces`` (per axis a mask of
-        the box-face walls, where the gas's velocity is held at zero: `GasSolver.box_wall_faces`) are
-        closed, as an embedded wall's faces are, except on an axis one cell across (2-D: the gas has no
-        momentum along it).  Open, a wall face took the drag of the parcels in its cell, 1 − s of it at s
-        cells from the wall, which no gas momentum feels, and the parcels read u = 0 there: the uniform
-        bed, 4 cells deep, has half its cells against a z wall.  Its 3 s Δp over t ≥ 1.5 s went from
-        0.977 to 0.997 (four seeds).  A box inlet stays open: the parcels there read the inflow, and the
-        monitored Δp carries the lowest layer out to the floor for the drag its face takes, where the
-        face is open (`Scene.pressure_drop_monitor`, which reads this lattice)."""
-        if wall_faces is None:
+    def _face_lattices(self, closed_faces):
+        """The open areas of the faces the parcels read and deposit on.  ``closed_faces`` (per axis a mask
+        of the box faces where the gas's velocity is given, walls and inlets: `GasSolver.closed_box_faces`)
+        are closed, as an embedded wall's faces and a surface inlet's are, except on an axis one cell
+        across (2-D: the gas has no momentum along it).  So the gas takes all the drag the parcels feel,
+        as in a cell-centred coupling (MPPICFoam); a parcel in the half cell next to such a face reads and
+        feeds the next interior face instead.  Open, a wall face took the drag of the parcels in its cell,
+        1 − s of it at s cells from the wall, and the parcels read u = 0 there: the uniform bed, 4 cells
+        deep, has half its cells against a z wall; closing its walls took its 3 s Δp over t ≥ 1.5 s from
+        0.977 to 0.997 (four seeds).  Closing its inlet as well left that at 0.997 and its mean over
+        5–10 s went from 0.964 to 0.973 (four seeds; it still sinks): see docs/measurements.md."""
+        if closed_faces is None:
             return self.aperture
-        return [np.where(wall, 0.0, a) if n > 1 else a for a, wall, n in zip(self.aperture, wall_faces, self.shape)]
+        return [np.where(closed, 0.0, a) if n > 1 else a for a, closed, n in zip(self.aperture, closed_faces, self.shape)]
 
     def inject(self, parcels: Parcels, dt: float, rng) -> int:
         """Add the parcels the inlets deliver during ``dt`` (fractional parcels carry over)."""

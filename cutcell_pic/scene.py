@@ -129,7 +129,7 @@ class Scene:
                                rng=np.random.default_rng(self.seed), velocity=s.velocity,
                                eps_cp=self.particles.stress.eps_cp)
         phase = ParticlePhase(cells, geom, settings, periodic=self.periodic, threads=threads,
-                              wall_faces=gas.box_wall_faces())
+                              closed_faces=gas.closed_box_faces())
         for inlet in self.particles.inlets:
             if inlet.face is None:
                 continue
@@ -149,14 +149,15 @@ class Scene:
         fluid, and the gas's own head ρ_g |g| between the taps (each ½ c h beyond its layer's centres)
         is taken off, to set what is left against the buoyant bed weight per area.  The carry c is what
         the layer's outer half cell adds to the parcels' support that p_0 − p_1 does not hold:
-          * c = 1 where the face is open to the parcels (``open_faces``: per axis the open areas as the
-            parcels see them, `ParticlePhase.face_lattice`, where box walls are closed; in a gas-only
-            scene the cut cells' apertures, `CutCells.area_fraction`), as at a
-            box inlet: the drag of the parcels in the half cell lands on the face, where no gas
-            momentum takes it, and they read the next face's gradient over the whole cell;
-          * c = ε_s (the cell's solids fraction) where it is closed, as under a surface inlet on a grid
-            plane: that drag is already in p_0 − p_1 (c = 1 counted it twice: ~1 % of the rotated bed's weight),
-            but the parcels in the half cell still read that gradient, which no gas momentum balances.
+          * c = ε_s (the cell's solids fraction) where the face is closed to the parcels (``open_faces``:
+            per axis the open areas as the parcels see them, `ParticlePhase.face_lattice`, where box
+            walls and inlets are closed; in a gas-only scene the cut cells' apertures,
+            `CutCells.area_fraction`), as over a box inlet or a surface inlet on a grid plane: the drag
+            of the parcels in the half cell is already in p_0 − p_1 (c = 1 counted it twice: ~1 % of
+            the rotated bed's weight), but they read the next face's gradient over the whole cell,
+            which no gas momentum balances;
+          * c = 1 where it is open, as at a box outlet under the bed: there that drag lands on the
+            face as well, where no gas momentum takes it.
         Both are the discrete momentum balance of gas and parcels: exact for a bed held in the gas
         (tests/test_simulation.py), and the stress budget's floor share under the rotated bed's surface
         inlet went from +0.014 to +0.003 (docs/measurements.md)."""

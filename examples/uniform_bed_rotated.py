@@ -6,11 +6,11 @@ is the aligned bed's, only the grid sees the four side walls at an angle, so the
 round the bed (the 2 cm depth is four cells across at 30°).  Gas enters through the box's bottom
 facets (`SurfaceInflow`) and leaves through its top facets (`SurfaceOutlet`); gas and parcels slip
 on the facets.  The pressure drop is measured as in the aligned bed (the default taps: the lowest
-and highest fluid layers, gas head taken off), but its bottom and top faces are closed, so the taps
-carry each layer out by the parcels' pressure force alone, ½ ε_s (p_0 − p_1) (`Scene.pressure_drop_monitor`):
-at the top, with no solids there, not at all.
-Must carry the aligned bed's time-averaged pressure drop within 2 % (3 s, seeds 0 / 1: 0.985 / 0.983
-against 1.003 / 0.994 × bed weight, −1.8 % / −1.1 %).
+and highest fluid layers, gas head taken off); its bottom face is closed to the parcels, as the
+aligned bed's box inlet is, so the taps carry the lowest layer out by the parcels' pressure force
+alone, ½ ε_s (p_0 − p_1) (`Scene.pressure_drop_monitor`), and its top, with no solids there, not at all.
+Must carry the aligned bed's time-averaged pressure drop within 2 % (3 s, seeds 0–3: 0.985 / 0.983 /
+0.990 / 0.983 against 0.998 / 0.993 / 0.999 / 0.999 × bed weight, −1.3 / −1.0 / −0.9 / −1.6 %).
 (Tilting the box in its 10 × 50 plane with gravity instead puts the inlet facets across cells,
 where the gas solver is unstable: see tests/test_scenes.py.)
 

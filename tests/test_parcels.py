@@ -416,14 +416,14 @@ def test_deposit_conserves_drag(name, threshold):
         assert abs(taken - coef @ parcels.velocity[:, d]) <= 1e-12 * scale
 
 
-def test_box_face_walls_take_no_drag():
-    """On a box-face wall the gas's velocity is held at zero, so drag deposited on such a face reaches no gas
-    momentum.  In a box with x and z walls and a y inlet (outlet on top), 4000 parcels at random points with
-    random drag coefficients: along x and z, Σ β_f V_f over the faces whose gas momentum is solved or that let
-    gas out (`GasSolver.active`, `outflow`) is Σ_p β̃_p V_p to 1e-12, and so is Σ (β v_s)_f V_f.  With the walls open to the
-    parcels (no ``wall_faces``) a parcel in a wall cell, s cells from the wall, put 1 − s of its drag on it,
-    which no gas took: ½ · 2/n_d of the whole, to sampling noise.  The inlet stays open either way (½ · 1/n_y
-    of the y drag on it, which the Δp taps carry out to the floor)."""
+def test_box_faces_with_given_gas_velocity_take_no_drag():
+    """On a box-face wall the gas's velocity is held at zero, and at a box inlet it is the inflow's, so drag
+    deposited on such a face reaches no gas momentum.  In a box with x and z walls and a y inlet (outlet on
+    top), 4000 parcels at random points with random drag coefficients: along each axis, Σ β_f V_f over the
+    faces whose gas momentum is solved or that let gas out (`GasSolver.active`, `outflow`) is Σ_p β̃_p V_p to
+    1e-12, and so is Σ (β v_s)_f V_f.  With those faces open to the parcels (no ``closed_faces``) a parcel in a
+    boundary cell, s cells from the face, put 1 − s of its drag on it, which no gas took: ½ · 2/n_d of the
+    whole along x and z, ½ · 1/n_y along y (the inlet; not the outlet), to sampling noise."""
     grid = cp.Grid((0, 0, 0), (0.04, 0.06, 0.03), (4, 6, 3))
     geom = cp.empty_geometry()
     cells = cp.cut_cells(grid, geom)
@@ -436,13 +436,13 @@ def test_box_face_walls_take_no_drag():
                       rng.uniform(1, 3, n))
     parcels.drag[:] = rng.uniform(1e3, 1e5, n)
     coef = parcels.drag * parcels.volume
-    for wall_faces in (gas.box_wall_faces(), None):
-        phase = ParticlePhase(cells, geom, ParticleSettings(stress=NO_STRESS), wall_faces=wall_faces)
+    for closed_faces in (gas.closed_box_faces(), None):
+        phase = ParticlePhase(cells, geom, ParticleSettings(stress=NO_STRESS), closed_faces=closed_faces)
         _, _, beta, beta_vs = phase.deposit(parcels)
         for d in range(3):
             felt = gas.active[d] | gas.outflow[d]
             taken = float((beta[d] * phase.face_volume[d])[felt].sum())
-            if wall_faces is None or d == 1:
+            if closed_faces is None:
                 lost = 0.5 * (1 if d == 1 else 2) / grid.shape[d]
                 assert 1.0 - taken / coef.sum() == pytest.approx(lost, abs=0.02), d
             else:
@@ -450,6 +450,39 @@ def test_box_face_walls_take_no_drag():
                 taken_v = float((beta_vs[d] * phase.face_volume[d])[felt].sum())
                 scale = float((coef * np.abs(parcels.velocity[:, d])).sum())
                 assert abs(taken_v - coef @ parcels.velocity[:, d]) <= 1e-12 * scale, d
+
+
+@pytest.mark.parametrize("threshold", [0.5, 0.0])
+def test_merged_cells_at_box_walls_give_the_gas_all_drag(threshold):
+    """A tilted cut floor that meets the box-face walls: a closed box wider than the grid in x and z, turned
+    14° about z and 9° about x, so only its bottom facet cuts the grid, against x and z slip walls (outlet on
+    top).  At threshold 0.5, 70 of the floor's small cells are merged, 18 of them against an x wall and 24
+    against a z wall.  6000 parcels at random points with random drag coefficients: per direction d,
+    Σ β_f V_f over the faces whose gas momentum is solved or that let gas out is Σ_p β̃_p V_p to 1e-12.  (The
+    pool of the code before the drag pool's mend lost 0.9 / 0.4 / 1.2 % along x / y / z here to the closed
+    floor and wall faces.)"""
+    grid = cp.Grid((0, 0, 0), (0.04, 0.06, 0.03), (8, 12, 6))
+    mesh = trimesh.creation.box(extents=(0.3, 0.1, 0.3))
+    transform = np.eye(4)
+    transform[:3, :3] = Rotation.from_euler("zx", [14.0, 9.0], degrees=True).as_matrix()
+    transform[:3, 3] = (0.02, 0.068, 0.015)
+    mesh.apply_transform(transform)
+    geom = cp.surface_geometry(mesh.vertices, mesh.faces)
+    cells = cp.cut_cells(grid, geom, small_cell_threshold=threshold)
+    walls = [cp.Wall(face, slip=True) for face in ("x-", "x+", "y-", "z-", "z+")]
+    gas = cp.GasSolver(cells, geom, cp.GasProperties(density=RHO_G, viscosity=MU_AIR), gravity=(0, -G, 0),
+                       boundaries=walls + [cp.PressureOutlet("y+", 0.0)])
+    rng = np.random.default_rng(5)
+    x = rng.uniform(grid.lo, grid.hi, (24_000, 3))
+    x = x[points_in_fluid(cells, geom, x)][:6000]
+    parcels = Parcels(x, rng.normal(0.0, 1.0, x.shape), 5e-4, 2500.0, rng.uniform(1, 3, len(x)))
+    parcels.drag[:] = rng.uniform(1e3, 1e5, len(x))
+    coef = parcels.drag * parcels.volume
+    phase = ParticlePhase(cells, geom, ParticleSettings(stress=NO_STRESS), closed_faces=gas.closed_box_faces())
+    _, _, beta, _ = phase.deposit(parcels)
+    for d in range(3):
+        felt = gas.active[d] | gas.outflow[d]
+        assert float((beta[d] * phase.face_volume[d])[felt].sum()) == pytest.approx(coef.sum(), rel=1e-12), d
 
 
 @pytest.mark.parametrize("name,threshold", CASES)

@@ -4,7 +4,7 @@ frictional model must pass.
 With Garg's model and the case 1a "always rebound" fix the bed must hold close packing (largest
 ε_s within 20% of ε_cp = 0.6 at every step for 5 s) and settle to the height inventory /
 (ε_cp × cross-section).  The bound is not 5 %: with the wall and floor faces closed to the parcels
-(`GasSolver.box_wall_faces`) a wall cell's parcels crowd now and then into its half next to the
+(`GasSolver.closed_box_faces`) a wall cell's parcels crowd now and then into its half next to the
 wall, where they deposit on it alone.  This test's realization reaches 0.677 (1.13 ε_cp) at
 4.8–5.0 s in the wall cell (0, 4), its 110 parcels in it all along; run on to 8 s, it peaks at
 0.695 (1.16 ε_cp) at 5.04 s and is back to 0.62 by 5.5 s.  Seeds 1–7 (5–6 s runs) reach 0.623–0.635

@@ -143,27 +143,28 @@ def test_cli_seed_gives_other_random_numbers_and_repeats_itself(tmp_path):
 
 
 @pytest.mark.parametrize("down", [-1, 1])
-@pytest.mark.parametrize("floor", ["inlet", "wall"])
+@pytest.mark.parametrize("floor", ["inlet", "wall", "outlet"])
 def test_pressure_drop_is_the_weight_the_gas_carries(floor, down):
     """Parcels held on a lattice (2 per cell and axis, the lowest 4 of 8 layers, ε_s = 0.29) fall at 1 m/s
-    through gas at rest over an open floor (a box inlet at 0 m/s) or a closed one (a wall), with gravity
-    along −y or +y: their drag is the same in every column, so the gas stays at rest and its pressure
+    through gas at rest over a box inlet at 0 m/s, a wall, or a pressure outlet (then under a wall), with
+    gravity along −y or +y: their drag is the same in every column, so the gas stays at rest and its pressure
     balances that drag and its own weight.  The gas field carries Σ_p β̃_p V_p · 1 m/s (drag) + Σ_c D_c G_c
     (the pressure force the parcels read: D_c their solids volume in cell c, G_c = −∂p/∂x_up as the mean of
     its open faces' differences, the lowest layer's from its one interior face) − ρ_g |g| Σ_p V_p (buoyancy:
     the bed weight is buoyant); the monitored Δp (`Scene.pressure_drop_monitor`, as `Simulation` builds it)
-    is that over the section to 1e-9.  Over the open floor an eighth of the drag (half the lowest cell's)
-    lies on the inlet's faces, which no gas momentum takes, and the taps carry the lowest layer out by
-    ½ (p_0 − p_1) for it and for the parcels' pressure force in the half cell: with the lattice uniform in
-    each cell, exactly.  Over the wall the lowest cell's drag is already in p_0 − p_1 and the carry is
-    ½ ε_s (p_0 − p_1), the pressure force alone: carried in full, as the taps did, Δp reads 12.9 % high
-    here; not carried, 5.3 % low."""
+    is that over the section to 1e-9.  The inlet and the wall are closed to the parcels: the lowest cell's
+    drag is already in p_0 − p_1 and the carry is ½ ε_s (p_0 − p_1), the pressure force alone (carried in
+    full, Δp reads 12.9 % high here; not carried, 5.3 % low).  The outlet is open: an eighth of the drag
+    (half the lowest cell's) lies on its faces, which no gas momentum takes, and the taps carry the lowest
+    layer out by ½ (p_0 − p_1) for it and for the parcels' pressure force in the half cell: with the
+    lattice uniform in each cell, exactly (read as closed, ½ ε_s (p_0 − p_1), 9.1 % low)."""
     low, high = ("y-", "y+") if down < 0 else ("y+", "y-")
-    floor_bc = cp.Inflow(low, 0.0) if floor == "inlet" else cp.Wall(low, slip=True)
+    floor_bc, top_bc = {"inlet": (cp.Inflow(low, 0.0), cp.PressureOutlet(high, 0.0)),
+                        "wall": (cp.Wall(low, slip=True), cp.PressureOutlet(high, 0.0)),
+                        "outlet": (cp.PressureOutlet(low, 0.0), cp.Wall(high, slip=True))}[floor]
     bed = ((0, 0, 0), (0.04, 0.04, 0.03)) if down < 0 else ((0, 0.04, 0), (0.04, 0.08, 0.03))
     scene = small_bed(grid=cp.Grid((0, 0, 0), (0.04, 0.08, 0.03), (4, 8, 3)), gravity=(0.0, down * 9.81, 0.0),
-                      boundaries=[cp.Wall(face, slip=True) for face in ("x-", "x+", "z-", "z+")]
-                      + [floor_bc, cp.PressureOutlet(high, 0.0)],
+                      boundaries=[cp.Wall(face, slip=True) for face in ("x-", "x+", "z-", "z+")] + [floor_bc, top_bc],
                       solids=cp.Solids(bed, 0.3, 1e-3, 2500.0, parcels_per_cell=8))
     sim = cp.Simulation(scene, progress=False)
     cells, gas, mppic = sim.cells, sim.gas, sim.mppic
