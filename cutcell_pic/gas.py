@@ -409,9 +409,12 @@ class GasSolver:
         # the outlet as the plane of its own facets in each cell (walls that share the cell do not count)
         point = outlet_point[sel] / self.outlet_area[:, None]
         unit = outlet_normal[sel] / np.maximum(np.linalg.norm(outlet_normal[sel], axis=1), 1e-300)[:, None]
+        self.outlet_normal = unit
         cent = cells.fluid_centroid.reshape(-1, 3)[sel]
         dist = np.abs(np.einsum("ij,ij->i", point - cent, unit))
         self.outlet_distance = np.maximum(dist, 0.25 * self.spacing.min())
+        # the drag of the cell's parcels acts, as gravity does, from the pressure point to the outlet
+        self.outlet_lever = np.einsum("ij,ij->i", point - centres[sel], unit) / self.outlet_distance
         # the hydrostatic difference between the cell's pressure point (its centre, where the MAC
         # gradients put it) and the outlet: a fluid at rest has p_c − p_out equal to it exactly
         self.outlet_head = self.rho * ((centres[sel] - point) @ self.gravity)
@@ -541,7 +544,7 @@ class GasSolver:
             if self.face_ties[d] is not None:
                 _tie_faces(u_star[d], a_face[d], eps_f[d], *self.face_ties[d])
         self._apply_boundary_velocity(u_star, eps_f)
-        out_coef = self._predict_outflow(state, u_star, a_face, eps_f, beta, dt)
+        out_coef = self._predict_outflow(state, u_star, a_face, eps_f, beta, v_s, dt)
         coef = [np.zeros(face_shape(shape, d)) for d in range(3)]
         periodic = self.periodic.astype(np.bool_)
         for d in range(3):
@@ -554,7 +557,7 @@ class GasSolver:
         # ∂ε_g/∂t over the time in which ε_g changed (the parcels' last move), not this step's Δt
         rate_dt = dt if eps_dt is None else float(eps_dt)
         source = (-self.cells.fluid_volume * (eps_new - state.eps_g) / rate_dt).ravel() + self.surface_inflow
-        outlet = self._predict_surface_outlets(state, eps_new, beta, dt)
+        outlet = self._predict_surface_outlets(state, eps_new, beta, v_s, dt)
         dp, info = self._solve_pressure(u_star, coef, eps_f, out_coef, source.reshape(shape), outlet)
         for d in range(3):
             mask = self.active[d] | self.outflow[d]
@@ -609,8 +612,11 @@ class GasSolver:
         a_face_d.reshape(-1)[nodes] = (self.rho * eps_f_d / dt + beta_d).reshape(-1)[nodes]
         return time.perf_counter() - t0
 
-    def _predict_outflow(self, state, u_star, a_face, eps_f, beta, dt):
-        """Box outlet faces: inertia, drag and the pressure drop to the outlet; returns their ε/a by face."""
+    def _predict_outflow(self, state, u_star, a_face, eps_f, beta, v_s, dt):
+        """Box outlet faces: inertia, drag and the pressure drop to the outlet; returns their ε/a by face.
+        ρ ε du/dt = −ε ∂p/∂x + ε ρ g + β (v_s − u), ∂p/∂x over the half cell between the cell centre and
+        the outlet: the parcels' drag on the face, β v_s included as on the interior faces (without it
+        the gas there was braked by the parcels leaving with it)."""
         out_coef = {}
         for d, side, idx in self._box_faces():
             mask = self.outflow[d][idx]
@@ -620,7 +626,8 @@ class GasSolver:
             a = self.rho * e / dt + beta[d][idx]
             grad = (p_in - p_out) / (0.5 * self.spacing[d]) * (1.0 if side == 0 else -1.0)
             face = u_star[d][idx]
-            face[mask] = ((self.rho * e / dt * state.u[d][idx] - e * grad + e * self.rho * self.gravity[d]) / a)[mask]
+            face[mask] = ((self.rho * e / dt * state.u[d][idx] + beta[d][idx] * v_s[d][idx] - e * grad
+                           + e * self.rho * self.gravity[d]) / a)[mask]
             u_star[d][idx] = face
             af = a_face[d][idx]
             af[mask] = a[mask]
@@ -628,18 +635,23 @@ class GasSolver:
             out_coef[(d, side)] = np.where(mask, e / a, 0.0)
         return out_coef
 
-    def _predict_surface_outlets(self, state, eps_new, beta, dt):
+    def _predict_surface_outlets(self, state, eps_new, beta, v_s, dt):
         """Virtual faces at outlet facets, outward velocity u:
-        ρ ε du/dt = ε (p_c − p_out − ρ g·(x_c − x_w))/δ − β u, x_c the cell centre, x_w its
-        projection on the planes of the cell's outlet facets (area-weighted).
+        ρ ε du/dt = ε (p_c − p_out − ρ g·(x_c − x_w))/δ + β v_s·n ℓ/δ − β u, x_c the cell centre, x_w
+        its projection on the planes of the cell's outlet facets (area-weighted), n their outward
+        normal, δ the distance from the fluid centroid to them; β and β v_s the cell means of the
+        faces' (β v_s·n: Σ_d n_d of the mean of β v_s,d).  The parcels' drag acts, as gravity's head
+        does, over the lever ℓ = (x_w − x_c)·n from the pressure point, so that gas at rest holds a
+        uniform drag exactly (over δ alone it drove a circulation through the outlet cells).
 
         Returns (u*, ε/a, ε) per outlet cell; the corrected u = u* + (ε/a) p'_c / δ.
         """
         e = eps_new.ravel()[self.outlet_cells]
         b = (sum(_cell_mean(beta[d], d) for d in range(3)) / 3.0).ravel()[self.outlet_cells]
+        b_vs = sum(self.outlet_normal[:, d] * _cell_mean(beta[d] * v_s[d], d).ravel()[self.outlet_cells] for d in range(3))
         a = self.rho * e / dt + b
         p_c = state.p.ravel()[self.outlet_cells]
-        u_star = (self.rho * e / dt * state.outlet_velocity
+        u_star = (self.rho * e / dt * state.outlet_velocity + b_vs * self.outlet_lever
                   + e * (p_c - self.outlet_pressure - self.outlet_head) / self.outlet_distance) / a
         return u_star, e / a, e
 

@@ -371,7 +371,7 @@ class ParticlePhase:
         deep, has half its cells against a z wall; closing its walls took its 3 s Δp over t ≥ 1.5 s from
         0.977 to 0.997 (four seeds).  Closing its inlet as well left that at 0.997 and its mean over
         5–10 s went from 0.964 to 0.973 (four seeds; it still sinks): see docs/measurements.md."""
-        if closed_faces is None:
+        if closed_faces is None:  # a bare phase (tests, benchmarks): every box face open
             return self.aperture
         return [np.where(closed, 0.0, a) if n > 1 else a for a, closed, n in zip(self.aperture, closed_faces, self.shape)]
 

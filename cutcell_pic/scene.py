@@ -135,7 +135,7 @@ class Scene:
                 continue
             axis = "xyz".index(inlet.face[0])
             if np.take(cells.area_fraction[axis], 0 if inlet.face[1] == "-" else -1, axis=axis).max() <= 0:
-                raise BoundaryError(f"the parcel inlet on {inlet.face} lies outside the fluid (its box face is closed)")
+                raise BoundaryError(f"the parcel inlet on {inlet.face} lies outside the fluid (its box face has no open area)")
         if not points_in_fluid(cells, geom, parcels.position).all():
             raise ParcelError("seeded parcels outside the fluid")
         return cells, gas, MPPIC(gas, phase, parcels, parcel_cfl=self.parcel_cfl, seed=self.seed), parcels
@@ -157,7 +157,7 @@ class Scene:
             the rotated bed's weight), but they read the next face's gradient over the whole cell,
             which no gas momentum balances;
           * c = 1 where it is open, as at a box outlet under the bed: there that drag lands on the
-            face as well, where no gas momentum takes it.
+            face, whose gas momentum takes it between p_0 and the outlet's pressure, outside the taps.
         Both are the discrete momentum balance of gas and parcels: exact for a bed held in the gas
         (tests/test_simulation.py), and the stress budget's floor share under the rotated bed's surface
         inlet went from +0.014 to +0.003 (docs/measurements.md)."""

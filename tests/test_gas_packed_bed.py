@@ -269,3 +269,42 @@ def test_the_gas_step_runs_blas_on_one_thread(monkeypatch):
     solver.step(solver.initial_state(), 1e-3)
     assert seen and all(threads == [1] * len(threads) for threads in seen)
     assert [lib["num_threads"] for lib in controller.info()] == before
+
+
+# ------------------------------------------------------- (c) parcels leaving through the outlet
+def test_outlets_take_the_drag_of_parcels_leaving_through_them(tilted_column):
+    """Gas at rest (a closed bottom, an outlet on top) with parcels streaming at V = 0.5 m/s along the
+    column towards the outlet: β uniform on every face, v_s = V along the axis.  At rest the gas holds
+    ε ∇p = β v_s, so p = p_out − (β V/ε)(s_out − s) at the cell centres, s along the axis, up to the
+    outlet itself: the outlet's face (a box `PressureOutlet`, aligned column) or virtual face
+    (`SurfaceOutlet`, tilted column, no merging) takes the drag of the cell before it, as an interior
+    face does, and the gas stays at rest; both to 1e-12.  Without β v_s at the outlets the aligned
+    column's field sat ½ cell of the gradient high (1.25 % of β V L/ε), and the tilted one's drove
+    0.41 m/s through its outlet cells (out through some, in through others); with β v_s over the
+    distance δ from the centroids instead of the lever from the centres, 0.26 m/s."""
+    speed, beta_value = 0.5, 2e4
+    scale = beta_value * speed / EPS * L
+    props = cp.GasProperties(density=RHO, viscosity=MU)
+    grid, cells, geom = aligned_column()
+    walls = [cp.Wall(face, slip=True) for face in ("x-", "x+", "y-", "y+", "z-")]
+    aligned = cp.GasSolver(cells, geom, props, boundaries=walls + [cp.PressureOutlet("z+", pressure=0.0)],
+                           embedded_wall="free-slip")
+    tilted_grid_ = tilted_grid(tilted_column, 8)
+    top = cp.select_facets(tilted_column, plane=(0.5 * L * AXIS, AXIS))
+    tilted = cp.GasSolver(cp.cut_cells(tilted_grid_, tilted_column), tilted_column, props,
+                          boundaries=[cp.SurfaceOutlet(top, pressure=0.0)], embedded_wall="free-slip",
+                          merge_small_cells=False)
+    for solver, axis, s_out, tol in ((aligned, np.array([0.0, 0.0, 1.0]), L, 1e-12),
+                                     (tilted, AXIS, 0.5 * L, 1e-12)):
+        shape = solver.grid.shape
+        eps_g = np.full(shape, EPS)
+        beta = [np.full(tuple(n + (a == d) for a, n in enumerate(shape)), beta_value) for d in range(3)]
+        v_s = [np.full(b.shape, speed * axis[d]) for d, b in enumerate(beta)]
+        state = solver.initial_state(eps_g=eps_g)
+        for _ in range(3):
+            solver.step(state, 1e-3, eps_g=eps_g, beta=beta, v_s=v_s)
+        assert max(np.abs(u).max() for u in state.u) < 1e-9 * speed
+        fluid = solver.unknown.ravel() >= 0
+        s = solver.grid.cell_center_points().reshape(-1, 3)[fluid] @ axis
+        expected = -beta_value * speed / EPS * (s_out - s)
+        assert np.abs(state.p.ravel()[fluid] - expected).max() < tol * scale

@@ -13,8 +13,8 @@ SEEDS = (0, 1, 2)
 def test_kuipers_jet_carries_its_weight(tmp_path):
     """Three seeds (~20 s each): every run completes 3 s, and the pressure drop time-averaged over
     1.5–3 s and over the seeds is within 5 % of the bed weight per area, the issue's bound.  One run
-    scatters by sd ~0.04 about the mean (README: ten CLI seeds 0.93–1.07, mean 0.991; seeds 0–2
-    here 0.953 / 0.998 / 1.014), so a single seed would test the draw more than the model;
+    scatters by sd ~0.05 about the mean (README: ten CLI seeds 0.933–1.110, mean 0.988; seeds 0–2
+    here 1.003 / 1.039 / 0.997), so a single seed would test the draw more than the model;
     summary.json records the stress model."""
     ratios = []
     for seed in SEEDS:

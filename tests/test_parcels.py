@@ -456,8 +456,8 @@ def test_box_faces_with_given_gas_velocity_take_no_drag():
 def test_merged_cells_at_box_walls_give_the_gas_all_drag(threshold):
     """A tilted cut floor that meets the box-face walls: a closed box wider than the grid in x and z, turned
     14° about z and 9° about x, so only its bottom facet cuts the grid, against x and z slip walls (outlet on
-    top).  At threshold 0.5, 70 of the floor's small cells are merged, 18 of them against an x wall and 24
-    against a z wall.  6000 parcels at random points with random drag coefficients: per direction d,
+    top).  At threshold 0.5, 35 of the floor's small cells are merged into neighbours: 70 cells in groups, 18 of
+    them against an x wall and 24 against a z wall.  6000 parcels at random points with random drag coefficients: per direction d,
     Σ β_f V_f over the faces whose gas momentum is solved or that let gas out is Σ_p β̃_p V_p to 1e-12.  (The
     pool of the code before the drag pool's mend lost 0.9 / 0.4 / 1.2 % along x / y / z here to the closed
     floor and wall faces.)"""

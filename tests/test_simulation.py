@@ -155,9 +155,10 @@ def test_pressure_drop_is_the_weight_the_gas_carries(floor, down):
     is that over the section to 1e-9.  The inlet and the wall are closed to the parcels: the lowest cell's
     drag is already in p_0 − p_1 and the carry is ½ ε_s (p_0 − p_1), the pressure force alone (carried in
     full, Δp reads 12.9 % high here; not carried, 5.3 % low).  The outlet is open: an eighth of the drag
-    (half the lowest cell's) lies on its faces, which no gas momentum takes, and the taps carry the lowest
-    layer out by ½ (p_0 − p_1) for it and for the parcels' pressure force in the half cell: with the
-    lattice uniform in each cell, exactly (read as closed, ½ ε_s (p_0 − p_1), 9.1 % low)."""
+    (half the lowest cell's) lies on its faces, which take it between p_0 and the outlet, outside the
+    taps, and the taps carry the lowest layer out by ½ (p_0 − p_1) for it and for the parcels' pressure
+    force in the half cell: with the lattice uniform in each cell, exactly (read as closed,
+    ½ ε_s (p_0 − p_1), 9.1 % low)."""
     low, high = ("y-", "y+") if down < 0 else ("y+", "y-")
     floor_bc, top_bc = {"inlet": (cp.Inflow(low, 0.0), cp.PressureOutlet(high, 0.0)),
                         "wall": (cp.Wall(low, slip=True), cp.PressureOutlet(high, 0.0)),
@@ -168,6 +169,8 @@ def test_pressure_drop_is_the_weight_the_gas_carries(floor, down):
                       solids=cp.Solids(bed, 0.3, 1e-3, 2500.0, parcels_per_cell=8))
     sim = cp.Simulation(scene, progress=False)
     cells, gas, mppic = sim.cells, sim.gas, sim.mppic
+    floor_faces = mppic.particles.face_lattice[1][:, 0 if down < 0 else -1, :]
+    assert (floor_faces > 0).all() if floor == "outlet" else not floor_faces.any()
     h = np.asarray(cells.grid.spacing)
     sub = [(np.arange(2 * n) + 0.5) * s / 2 for n, s in zip((4, 4, 3), h)]
     sub[1] = sub[1] + (0.0 if down < 0 else 0.04)
