@@ -404,6 +404,11 @@ class GasSolver:
                 self.has_surface_outlet = True
         sel = outlet_area > 0
         self.outlet_cells = np.flatnonzero(sel)
+        # per axis the lower and upper faces of the outlet cells (raveled), for their cell means
+        ijk = np.unravel_index(self.outlet_cells, self.grid.shape)
+        self.outlet_faces = [tuple(np.ravel_multi_index(tuple(c + (a == d) * up for a, c in enumerate(ijk)),
+                                                         face_shape(self.grid.shape, d)) for up in (0, 1))
+                             for d in range(3)]
         self.outlet_area = outlet_area[sel]
         self.outlet_pressure = outlet_p[sel] / np.maximum(outlet_area[sel], 1e-300)
         # the outlet as the plane of its own facets in each cell (walls that share the cell do not count)
@@ -647,8 +652,8 @@ class GasSolver:
         Returns (u*, ε/a, ε) per outlet cell; the corrected u = u* + (ε/a) p'_c / δ.
         """
         e = eps_new.ravel()[self.outlet_cells]
-        b = (sum(_cell_mean(beta[d], d) for d in range(3)) / 3.0).ravel()[self.outlet_cells]
-        b_vs = sum(self.outlet_normal[:, d] * _cell_mean(beta[d] * v_s[d], d).ravel()[self.outlet_cells] for d in range(3))
+        b = sum(_outlet_mean(beta[d], *self.outlet_faces[d]) for d in range(3)) / 3.0
+        b_vs = sum(self.outlet_normal[:, d] * _outlet_mean(beta[d], *self.outlet_faces[d], v_s[d]) for d in range(3))
         a = self.rho * e / dt + b
         p_c = state.p.ravel()[self.outlet_cells]
         u_star = (self.rho * e / dt * state.outlet_velocity + b_vs * self.outlet_lever
@@ -935,9 +940,14 @@ def _tie_faces(u_d, a_face_d, eps_f_d, child, parents, slot, child_volume, paren
     a[child] = e[child] * (inertia / mass)[slot]
 
 
-def _cell_mean(face_array, d):
-    n = face_array.shape[d] - 1
-    return 0.5 * (np.take(face_array, np.arange(n), axis=d) + np.take(face_array, np.arange(1, n + 1), axis=d))
+def _outlet_mean(face_array, lower, upper, factor=None):
+    """The mean of a face array (times ``factor``, face by face) over the outlet cells' two faces along
+    its axis (`GasSolver.outlet_faces`), gathered there alone rather than over the whole grid."""
+    f = face_array.ravel()
+    if factor is None:
+        return 0.5 * (f[lower] + f[upper])
+    g = factor.ravel()
+    return 0.5 * (f[lower] * g[lower] + f[upper] * g[upper])
 
 
 def _known(solver, d):
