@@ -13,10 +13,14 @@ state, the other rules) as it is.  What Δp/W and A_coll leave over is what the 
 side walls are free-slip for the solids).  One parcel update per variant per step: 2–5× the run's
 parcel cost.  With ``--rows N`` it also gives A_coll's force in N height bands, from the parcels in
 packs a wall holds (and the cells next to them: where case 1a acts) and from the rest — what a
-pack resting on nothing carries, which only a wall could give.
+pack resting on nothing carries, which only a wall could give.  With ``--walls`` it bins A_coll's force
+and the parcels' mass by their distance from the nearer side wall, per horizontal axis, in quarter
+cells up to two cells (the walls: the geometry's bounds, or the grid's for a box-face scene) — in an
+aligned box, whether the force sits in the wall cells.
 
     python benchmarks/stress_budget.py examples/kuipers_jet.py --t-end 3 --from 1.5 [--set parcels=18240]
     python benchmarks/stress_budget.py examples/uniform_bed.py --restart out/uniform_bed/checkpoint.npz --t-end 8.7 --from 7.2 --rows 10
+    python benchmarks/stress_budget.py examples/uniform_bed.py --restart out/uniform_bed/checkpoint.npz --t-end 10.3 --from 10 --walls
 """
 
 import argparse
@@ -42,6 +46,8 @@ def main(argv=None):
     ap.add_argument("--rows", type=int, default=0, metavar="N",
                     help="also A_coll's force in N height bands, split into parcels in packs held by a wall "
                          "(and next to them) and the rest")
+    ap.add_argument("--walls", action="store_true",
+                    help="also A_coll's force and the parcels' mass by distance from the side walls, in quarter cells")
     args = ap.parse_args(argv)
     scene = load_scene(args.script, parse_options(args.set))
     scene = dataclasses.replace(scene, output_interval=args.t_end, snapshots=1)
@@ -49,7 +55,7 @@ def main(argv=None):
     phase = sim.mppic.particles
     axis = int(np.argmax(np.abs(scene.gravity)))
     up = -np.sign(scene.gravity[axis])
-    advance, settings, log, bands = phase.advance, phase.settings, [], []
+    advance, settings, log, bands, by_wall = phase.advance, phase.settings, [], [], []
     grid = sim.cells.grid
     stress = settings.stress
     variants = {"none": dataclasses.replace(stress, name="none")}  # V = Ṽ: A_coll's whole force
@@ -74,9 +80,22 @@ def main(argv=None):
         left = advance(parcels, dt, *fields)  # last: its sums are the ones the step deposits
         mass = parcels.volume * parcels.density
         log.append((sim.state.time + dt, dt, *(up * mass @ (parcels.velocity[:, axis] - v) / dt for v in velocities)))
+        force = up * mass * (parcels.velocity[:, axis] - velocities[0]) / dt
         if args.rows:
-            bands.append(band_forces(start, up * mass * (parcels.velocity[:, axis] - velocities[0]) / dt, fields[2]))
+            bands.append(band_forces(start, force, fields[2]))
+        if args.walls:
+            by_wall.append(wall_bins(start, force, mass))
         return left
+
+    sides = [d for d in range(3) if d != axis]
+    wall_lo, wall_hi = (phase.geom.bounds if phase.geom.n_facets else (np.asarray(grid.lo), np.asarray(grid.hi)))
+    wall_lo, wall_hi = np.asarray(wall_lo), np.asarray(wall_hi)
+
+    def wall_bins(start, force, mass):
+        """Per side axis, A_coll's force and the mass by distance from the nearer wall (quarter cells, 0–2)."""
+        distance = np.minimum(start - wall_lo, wall_hi - start) / np.asarray(grid.spacing)
+        quarter = np.clip((distance[:, sides] * 4).astype(int), 0, 7)
+        return np.array([[np.bincount(q, weights=w, minlength=8) for w in (force, mass)] for q in quarter.T])
 
     def band_forces(start, force, eps_s):
         """A_coll's force per height band (of the grid's extent along gravity), [held, free]."""
@@ -107,6 +126,13 @@ def main(argv=None):
     print(f"{scene.name} ({stress.name}), t ≥ {args.t0:g} s ({status} at t = {t[-1]:.4g} s), "
           f"fractions of the bed weight: gas (Δp) {dp:.3f}, A_coll {a_coll:+.3f}{split}, "
           f"left to the floor {1 - dp - a_coll:+.3f}")
+    if args.walls:
+        force, mass = np.moveaxis(np.average(np.array(by_wall)[sel], axis=0, weights=dt[sel]), 1, 0)
+        print("By distance from the nearer side wall, quarter cells 0–0.25 … 1.75–2 (the last: 1.75 on): "
+              "A_coll's force (fractions of the bed weight), then the share of the parcels' mass")
+        for d, f, m in zip(sides, force / weight, mass / mass.sum(axis=1, keepdims=True)):
+            print(f"  {'xyz'[d]}: " + " ".join(f"{v:+.4f}" for v in f))
+            print("     " + " ".join(f"{v:.4f}" for v in m))
     if args.rows:
         per_band = np.average(np.array(bands)[sel], axis=0, weights=dt[sel]) / weight
         extent = grid.shape[axis] * grid.spacing[axis]

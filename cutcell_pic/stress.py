@@ -17,7 +17,11 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
                                               else        u = e2 u         ("slow down", case 1b)
       u·U ≤ 0:                                U·D > 0   → u = U − e1 rel
     and, with ``case_1a``, a parcel falling into a pack (D·g < 0, u·g > 0) always rebounds,
-    u = −e1 u — the fix the seed says made the solver unconditionally stable.  With ``eps_max``,
+    u = −e1 u — the fix the seed says made the solver unconditionally stable.  It rebounds what the
+    parcel gained in the step too, so one resting on a held pack leaves each step at about +e1 g Δt:
+    a pack at rest rattles at a speed ∝ Δt, its cells' ε_s stepping together (the sedimentation
+    channel, settled: |Δε_s| 0.0027 / 0.0006 / 0.00014 a step at Δt = 2 / 1 / 0.5 ms, its fullest
+    cell 0.677 / 0.606 / 0.601; docs/measurements.md).  With ``eps_max``,
     in cells at ε_s ≥ eps_max a parcel moving into denser packing along any direction rebounds
     the same way (u·D < 0 → u = −e1 u), in any pack, held or not.
 
