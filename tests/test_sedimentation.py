@@ -54,9 +54,12 @@ def test_garg_with_case_1a_holds_close_packing_and_settles_to_the_inventory_heig
     assert np.abs(sim.parcels.velocity).mean() < 0.01  # the bed is at rest
 
 
-@pytest.mark.parametrize("options", [dict(case_1a=0), dict(model="snider")], ids=["garg-without-1a", "snider"])
-def test_without_the_fix_the_packing_is_not_held(tmp_path, options):
-    _, monitors, _ = settle(tmp_path, 3.0, parcels_per_cell=10, **options)
+@pytest.mark.parametrize("options,t_end", [(dict(case_1a=0), 3.0), (dict(model="snider"), 1.0)],
+                         ids=["garg-without-1a", "snider"])
+def test_without_the_fix_the_packing_is_not_held(tmp_path, options, t_end):
+    """Snider's limiter overpacks as the suspension lands (0.974 at 0.19 s); Garg without case 1a later,
+    as its pack fills (past 1.25 ε_cp at 2.46 s, 0.805)."""
+    _, monitors, _ = settle(tmp_path, t_end, parcels_per_cell=10, **options)
     assert monitors["max_solids_fraction"].max() > 1.25 * EPS_CP
 
 
