@@ -88,8 +88,7 @@ def main(argv=None):
         return left
 
     sides = [d for d in range(3) if d != axis]
-    wall_lo, wall_hi = (phase.geom.bounds if phase.geom.n_facets else (np.asarray(grid.lo), np.asarray(grid.hi)))
-    wall_lo, wall_hi = np.asarray(wall_lo), np.asarray(wall_hi)
+    wall_lo, wall_hi = np.asarray(phase.geom.bounds if phase.geom.n_facets else (grid.lo, grid.hi), dtype=float)
 
     def wall_bins(start, force, mass):
         """Per side axis, A_coll's force and the mass by distance from the nearer wall (quarter cells, 0–2)."""

@@ -289,9 +289,9 @@ def test_outlets_take_the_drag_of_parcels_leaving_through_them(tilted_column):
     walls = [cp.Wall(face, slip=True) for face in ("x-", "x+", "y-", "y+", "z-")]
     aligned = cp.GasSolver(cells, geom, props, boundaries=walls + [cp.PressureOutlet("z+", pressure=0.0)],
                            embedded_wall="free-slip")
-    tilted_grid_ = tilted_grid(tilted_column, 8)
+    column_grid = tilted_grid(tilted_column, 8)
     top = cp.select_facets(tilted_column, plane=(0.5 * L * AXIS, AXIS))
-    tilted = cp.GasSolver(cp.cut_cells(tilted_grid_, tilted_column), tilted_column, props,
+    tilted = cp.GasSolver(cp.cut_cells(column_grid, tilted_column), tilted_column, props,
                           boundaries=[cp.SurfaceOutlet(top, pressure=0.0)], embedded_wall="free-slip",
                           merge_small_cells=False)
     for solver, axis, s_out, tol in ((aligned, np.array([0.0, 0.0, 1.0]), L, 1e-12),
