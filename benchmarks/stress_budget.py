@@ -18,7 +18,7 @@ and the parcels' mass by their distance from the nearer side wall, per horizonta
 cells up to two cells (the walls: the geometry's bounds, or the grid's for a box-face scene) — in an
 aligned box, whether the force sits in the wall cells.
 
-    python benchmarks/stress_budget.py examples/kuipers_jet.py --t-end 3 --from 1.5 [--set parcels=18240]
+    python benchmarks/stress_budget.py examples/kuipers_jet.py --t-end 3 --from 1.5 [--seed N] [--set parcels=18240]
     python benchmarks/stress_budget.py examples/uniform_bed.py --restart out/uniform_bed/checkpoint.npz --t-end 8.7 --from 7.2 --rows 10
     python benchmarks/stress_budget.py examples/uniform_bed.py --restart out/uniform_bed/checkpoint.npz --t-end 10.3 --from 10 --walls
 """
@@ -42,6 +42,7 @@ def main(argv=None):
     ap.add_argument("--t-end", type=float, required=True)
     ap.add_argument("--from", dest="t0", type=float, required=True, help="start of the time average [s]")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument("--seed", type=int, default=None, metavar="N", help="the scene's random seed (as cutcell-pic run --seed)")
     ap.add_argument("--restart", metavar="CHECKPOINT", help="continue a run's checkpoint.npz (a late window without its start)")
     ap.add_argument("--rows", type=int, default=0, metavar="N",
                     help="also A_coll's force in N height bands, split into parcels in packs held by a wall "
@@ -50,7 +51,8 @@ def main(argv=None):
                     help="also A_coll's force and the parcels' mass by distance from the side walls, in quarter cells")
     args = ap.parse_args(argv)
     scene = load_scene(args.script, parse_options(args.set))
-    scene = dataclasses.replace(scene, output_interval=args.t_end, snapshots=1)
+    scene = dataclasses.replace(scene, output_interval=args.t_end, snapshots=1,
+                                **({} if args.seed is None else {"seed": args.seed}))
     sim = cp.Simulation(scene, tempfile.mkdtemp(prefix="stress_budget_"), progress=False)
     phase = sim.mppic.particles
     axis = int(np.argmax(np.abs(scene.gravity)))

@@ -92,5 +92,6 @@ class MPPIC:
         self.deposit(appended=added)  # the advance scattered the parcels it moved
         info["parcels_added"] = added
         info["parcels_left"] = left
+        info["stress_impulse"], info["wall_impulse"] = self.particles.impulses
         info["max_solids_fraction"] = float(self.fields[0].max()) if self.fields[0].size else 0.0
         return info

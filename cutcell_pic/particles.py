@@ -313,6 +313,7 @@ class ParticlePhase:
                         np.zeros((nx * ny * (nz + 1), 2))))
                       for _ in range(self.threads)]
         self._advanced = False  # the sums hold the parcels the last advance moved
+        self.impulses = np.zeros((2, 3))  # the last advance's A_coll and wall impulses (`advance`)
         # what `advance` reads per node: u_d and the stress gradients per d-face; ε_s, v_s and ∇p per cell
         # (the ∇p pack's fourth column stays zero: it only pads a row to 32 bytes)
         self._packs = ([np.empty((a.size, 4)) for a in self.aperture], np.empty((nx * ny * nz, 4)),
@@ -517,7 +518,12 @@ class ParticlePhase:
         """One parcel step (drag and body force, A_coll, move, walls); returns parcels that left.
 
         Each parcel that stays is scattered at its new position as it goes: ``deposit(parcels,
-        appended=k)`` then gives the new fields without another pass over the parcels."""
+        appended=k)`` then gives the new fields without another pass over the parcels.  Sets
+        ``impulses`` (2 × 3) [kg m/s]: the momentum the solid-stress model gave the parcels,
+        Σ_p m_p (V_p^{n+1} − Ṽ_p), and what the walls gave those that stayed, Σ_p m_p (V_after −
+        V_before) — neither is an exchange with the gas, so with the drag, the pressure force and
+        gravity they close the parcels' momentum balance, and their vertical parts are the weight
+        the model and the walls carry (`Simulation`'s ``stress_support`` and ``wall_support``)."""
         stress = self.settings.stress
         tau, chi = stress.cell_fields(eps_s)
         limited = stress.packing_rules and stress.case_1a and stress.wall_supported
@@ -542,9 +548,10 @@ class ParticlePhase:
         fields = (float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.nodes, self.interior, self.clearance,
                   packs[0], packs[1], packs[2], pack_c, pack_g, self.drag_id, float(rho_g), float(mu_g),
                   np.asarray(gravity, dtype=float), stress.parameters(), mode, walls)
-        left = self._over_ranges(parcels, lambda part, sums: _advance(*part, *fields, *sums))
+        ranges = self._over_ranges(parcels, lambda part, sums: _advance(*part, *fields, *sums))
         self._advanced = True
-        return sum(left)
+        self.impulses = np.sum([impulses for _, *impulses in ranges], axis=0)
+        return sum(left for left, *_ in ranges)
 
     def wall_supported_packs(self, packed: np.ndarray, gravity) -> np.ndarray:
         """Cells in, or next to (26-neighbours), a pack that rests on a wall: a 26-connected group of
@@ -1004,7 +1011,8 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
              mode, walls, cell_sums, face_sums):
     """Drag and body force (implicit), A_coll, the move and the walls, for every active parcel, each
     parcel that stays then added to the sums at its new position, as `_deposit` adds it; returns
-    the number of parcels that left.
+    the number of parcels that left, A_coll's impulse Σ m_p (V − Ṽ) and the walls' impulse on the
+    parcels that stayed (3-tuples).
 
     pack_d (faces of axis d, 4): u_d, ∂p/∂x_d (not read), ∂τ/∂x_d and ∂χ/∂x_d (`_pack_faces`);
     pack_c (cells, 4): ε_s and v_s; pack_g (cells, 4): ∇p (`_pack_cell_gradient`) — packed so each
@@ -1024,6 +1032,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
     w = np.empty(32)
     m = np.empty(4, dtype=np.int64)
     n_left = 0
+    a0 = a1 = a2 = w0 = w1 = w2 = 0.0  # the impulses of A_coll and of the walls
     for n in range(position.shape[0]):
         if status[n] != PARCEL_ACTIVE:
             continue
@@ -1047,12 +1056,17 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
         tau_p = rho_p / beta if beta > 0 else 1e300
         scale = stress_scale(stress_params, es, rho_p, dt, tau_p)
         here = mode[ci, cj, ck]
-        v0 = _new_velocity(velocity[n, 0], ux, dpx, (tx, cx), vs0, gravity[0], dt, rho_p, rate, stress_params, scale,
-                           here)
-        v1 = _new_velocity(velocity[n, 1], uy, dpy, (ty, cy), vs1, gravity[1], dt, rho_p, rate, stress_params, scale,
-                           here)
-        v2 = _new_velocity(velocity[n, 2], uz, dpz, (tz, cz), vs2, gravity[2], dt, rho_p, rate, stress_params, scale,
-                           here)
+        t0, v0 = _new_velocity(velocity[n, 0], ux, dpx, (tx, cx), vs0, gravity[0], dt, rho_p, rate, stress_params,
+                               scale, here)
+        t1, v1 = _new_velocity(velocity[n, 1], uy, dpy, (ty, cy), vs1, gravity[1], dt, rho_p, rate, stress_params,
+                               scale, here)
+        t2, v2 = _new_velocity(velocity[n, 2], uz, dpz, (tz, cz), vs2, gravity[2], dt, rho_p, rate, stress_params,
+                               scale, here)
+        vp = _parcel_volume(weight[n], diameter[n])
+        mass = rho_p * vp
+        a0 += mass * (v0 - t0)
+        a1 += mass * (v1 - t1)
+        a2 += mass * (v2 - t2)
         velocity[n, 0], velocity[n, 1], velocity[n, 2] = v0, v1, v2
         end = (start[0] + dt * v0, start[1] + dt * v1, start[2] + dt * v2)
         position[n, 0], position[n, 1], position[n, 2] = end
@@ -1062,6 +1076,9 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
                          facet_index, kappa, lo3, hi3, h3, kinds, e_n, e_t):
                 n_left += 1
                 continue
+            w0 += mass * (velocity[n, 0] - v0)
+            w1 += mass * (velocity[n, 1] - v1)
+            w2 += mass * (velocity[n, 2] - v2)
         else:
             for d in range(3):
                 if periodic[d]:
@@ -1072,7 +1089,6 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
         # the coordinates taken again here: carried from the wall test past the walls' branches they
         # cost the interior parcels 6 %)
         s0, s1, s2, ci, cj, ck = grid_coordinates(position[n, 0], position[n, 1], position[n, 2], lo, inv_h, dims)
-        vp = _parcel_volume(weight[n], diameter[n])
         v = (velocity[n, 0], velocity[n, 1], velocity[n, 2])
         if interior[ci, cj, ck]:  # three branches as in `_deposit`
             _scatter_plain_all(cell_sums, face_sums, s0, s1, s2, dims, vp, beta * vp, v, False)
@@ -1081,7 +1097,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
         else:
             wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
             _scatter_listed(cell_sums, face_sums, idx, w, m, vp, beta * vp, v)
-    return n_left
+    return n_left, (a0, a1, a2), (w0, w1, w2)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -1096,10 +1112,11 @@ def _gather_plain_all(pack_c, pack_g, pack_x, pack_y, pack_z, s0, s1, s2, shape,
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _new_velocity(v, u, dp, grads, vs, g, dt, rho_p, rate, stress_params, scale, mode):
-    """One component of V^{n+1}: Ṽ = (V^n + Δt (g − ∂p/∂x / ρ_p) + (Δt/τ_p) u_g) / (1 + Δt/τ_p) (drag
-    implicit, ``rate`` = Δt/τ_p), then A_coll (`corrected_component`, grads = (∂τ, ∂χ) along the
-    component) unless ``mode`` is ``STRESS_FREE`` (see `_advance`)."""
+    """One component of (Ṽ, V^{n+1}): Ṽ = (V^n + Δt (g − ∂p/∂x / ρ_p) + (Δt/τ_p) u_g) / (1 + Δt/τ_p)
+    (drag implicit, ``rate`` = Δt/τ_p), then A_coll (`corrected_component`, grads = (∂τ, ∂χ) along
+    the component) unless ``mode`` is ``STRESS_FREE`` (see `_advance`)."""
     v_tilde = (v + dt * (g - dp / rho_p) + rate * u) / (1.0 + rate)
     if mode == STRESS_FREE:
-        return v_tilde
-    return corrected_component(stress_params, v_tilde, vs, grads[0], grads[1], g, scale, mode == 1, mode == OVERPACKED)
+        return v_tilde, v_tilde
+    return v_tilde, corrected_component(stress_params, v_tilde, vs, grads[0], grads[1], g, scale, mode == 1,
+                                        mode == OVERPACKED)

@@ -2,8 +2,9 @@
 
 ``Simulation(scene, out_dir).run()`` writes into ``out_dir``:
 ``monitors.csv`` (one row per step: time, dt, pressure_drop, parcels, max_solids_fraction,
-wall_time, continuity_residual, solids_mass_out), ``summary.json`` (inputs, bed weight per area,
-time-averaged pressure drop with its standard error and mean solids outflow rate
+wall_time, continuity_residual, solids_mass_out, stress_support, wall_support), ``summary.json``
+(inputs, bed weight per area, time-averaged pressure drop with its standard error, the shares of the
+bed weight the solid-stress model and the walls carried and mean solids outflow rate
 [kg/s] over the second half, the scene's reference numbers, wall time, throughput, status), a VTK series
 (``series.pvd``), PNG snapshots, ``pressure_drop.png`` and ``checkpoint.npz`` (written
 atomically: a failed run keeps its last good one).  ``run(restart=path)`` continues a checkpoint
@@ -28,7 +29,7 @@ from .gas import GasState
 from .particles import Parcels
 
 MONITOR_COLUMNS = ("time", "dt", "pressure_drop", "parcels", "max_solids_fraction", "wall_time",
-                   "continuity_residual", "solids_mass_out")
+                   "continuity_residual", "solids_mass_out", "stress_support", "wall_support")
 PARCEL_FIELDS = ("position", "velocity", "diameter", "density", "weight", "status", "drag")
 
 
@@ -48,6 +49,10 @@ class Simulation:
         self.state = self.mppic.initial_state() if self.mppic else self.gas.initial_state()
         self.pressure_monitor = scene.pressure_drop_monitor(
             self.cells, self.mppic.particles.face_lattice if self.mppic else self.cells.area_fraction)
+        g = np.asarray(scene.gravity, dtype=float)
+        # an impulse along −g per unit of time and bed cross-section: the weight per area it carries
+        self.up_per_area = (-g / np.linalg.norm(g) / scene.bed_cross_section(self.cells)
+                            if self.mppic and np.any(g) else np.zeros(3))
         self.step_eps_s = None  # the solids fractions the last step's gas solve used
         self.mass_out = 0.0
         self.next_output = 0.0
@@ -95,10 +100,13 @@ class Simulation:
                     info = self._step(dt)
                     parcel_steps += len(self.parcels) if self.parcels is not None else 0
                     wall = time.perf_counter() - wall0
+                    stress, walls = (float(info[key] @ self.up_per_area) / dt if key in info else 0.0
+                                     for key in ("stress_impulse", "wall_impulse"))
                     writer.writerow([f"{self.state.time:.9g}", f"{dt:.6g}", f"{self.pressure_drop():.6g}",
                                      len(self.parcels) if self.parcels is not None else 0,
                                      f"{info.get('max_solids_fraction', 0.0):.6g}", f"{wall:.4g}",
-                                     f"{info['continuity_residual']:.3g}", f"{self.mass_out:.6g}"])
+                                     f"{info['continuity_residual']:.3g}", f"{self.mass_out:.6g}",
+                                     f"{stress:.6g}", f"{walls:.6g}"])
                     if bar is not None:
                         bar.update(dt)
                         bar.set_postfix_str(f"wall {wall:.0f} s")
@@ -178,6 +186,11 @@ class Simulation:
         span = t[-1] - t[start] if len(t) else 0.0
         outflow = float((rows["solids_mass_out"][-1] - rows["solids_mass_out"][start]) / span) if span > 0 else None
         weight = self.bed_weight_per_area()
+        # what the solid-stress model and the walls carried: with Δp (the gas) the bed's weight, less
+        # the parcels' change of momentum (`ParticlePhase.advance`)
+        shares = {f"{key}_over_bed_weight": float(np.average(rows[key][second_half], weights=rows["dt"][second_half])
+                                                  / weight) if (weight and second_half.any() and key in rows) else None
+                  for key in ("stress_support", "wall_support")}
         wall = self.wall_before
         steps = self.state.n_steps - steps0
         s = self.scene
@@ -195,6 +208,7 @@ class Simulation:
             "pressure_drop_over_bed_weight": (dp_avg / weight) if (weight and dp_avg is not None) else None,
             "pressure_drop_standard_error": dp_se, "pressure_drop_correlation_time": dp_tau,
             "pressure_drop_over_bed_weight_standard_error": (dp_se / weight) if (weight and dp_se is not None) else None,
+            **shares,
             "solids_mass_out": self.mass_out, "solids_outflow_rate": outflow,
             "references": dict(s.references),
             "parcel_steps_per_second": parcel_steps / wall if wall > 0 else None,
@@ -250,10 +264,12 @@ class Simulation:
 
 
 def read_monitors(path) -> dict:
-    """The columns of a run's monitors.csv as float arrays (`MONITOR_COLUMNS`)."""
+    """The columns of a run's monitors.csv as float arrays (`MONITOR_COLUMNS`, or those of its header:
+    a run of an earlier version has fewer)."""
     with open(path) as f:
-        rows = list(csv.DictReader(f))
-    return {key: np.array([float(r[key]) for r in rows]) for key in MONITOR_COLUMNS}
+        reader = csv.DictReader(f)
+        rows = list(reader)
+    return {key: np.array([float(r[key]) for r in rows]) for key in reader.fieldnames or MONITOR_COLUMNS}
 
 
 def _progress(t_end, t0, enabled):

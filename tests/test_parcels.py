@@ -485,6 +485,35 @@ def test_merged_cells_at_box_walls_give_the_gas_all_drag(threshold):
         assert float((beta[d] * phase.face_volume[d])[felt].sum()) == pytest.approx(coef.sum(), rel=1e-12), d
 
 
+@pytest.mark.parametrize("name", ["sphere", "cylinder"])
+def test_advance_reports_the_impulses_that_close_the_parcels_momentum(name):
+    """`ParticlePhase.advance` reports A_coll's impulse Σ m_p (V − Ṽ) and the walls' on the parcels that stay.
+    In gas at rest (u = 0, p = 0) Ṽ = (V^n + Δt g) / (1 + Δt β̃_p/ρ_p), with the β̃_p the step recorded, so
+    the two close the parcels' momentum, Σ m_p (V^{n+1} − Ṽ) = A + W, per axis to round-off: with Garg's
+    rules acting (the wall shell at ε_s ≈ 0.3, ε_cp = 0.25) and with no stress model, where A is 0 and the
+    walls alone close it.  The walls' net impulse (reflections all round the vessel, mostly cancelling) and
+    A with the rules on lie far above that round-off."""
+    gravity = np.array([0.0, 0.0, -G])
+    for stress in (StressModel("garg", eps_cp=0.25), NO_STRESS):
+        geom, cells, parcels = dense_wall_parcels(name, 0.5)
+        phase = ParticlePhase(cells, geom, ParticleSettings(stress=stress))
+        u, p, _, _ = zero_gas(cells)
+        eps_s, v_s, _, _ = phase.deposit(parcels)
+        v_n, dt = parcels.velocity.copy(), 2e-4
+        phase.advance(parcels, dt, u, p, eps_s, v_s, RHO_G, MU_AIR, gravity)
+        assert (parcels.status == PARCEL_ACTIVE).all()
+        v_tilde = (v_n + dt * gravity) / (1.0 + dt * parcels.drag / parcels.density)[:, None]
+        balance = (parcels.mass[:, None] * (parcels.velocity - v_tilde)).sum(axis=0)
+        momentum = float((parcels.mass[:, None] * np.abs(v_n)).sum())
+        stress_impulse, wall_impulse = phase.impulses
+        np.testing.assert_allclose(stress_impulse + wall_impulse, balance, rtol=0, atol=1e-13 * momentum)
+        assert np.abs(wall_impulse).max() > 1e-5 * momentum
+        if stress.name == "none":
+            assert not stress_impulse.any()
+        else:
+            assert np.abs(stress_impulse).max() > 1e-5 * momentum
+
+
 @pytest.mark.parametrize("name,threshold", CASES)
 def test_advance_deposits_what_a_full_deposit_gives(name, threshold):
     """`advance` scatters each parcel at its new position as it moves it: the fields that

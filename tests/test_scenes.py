@@ -35,10 +35,10 @@ def run_scene(name, out, t_end, seed=None, **options):
     return sim, summary, rows
 
 
-def window_mean(rows, t0):
-    """Time-weighted mean pressure drop over t ≥ t0."""
+def window_mean(rows, t0, column="pressure_drop"):
+    """Time-weighted mean of a monitor (the pressure drop) over t ≥ t0."""
     sel = rows["time"] >= t0
-    return float(np.average(rows["pressure_drop"][sel], weights=rows["dt"][sel]))
+    return float(np.average(rows[column][sel], weights=rows["dt"][sel]))
 
 
 def test_rotated_bed_carries_the_aligned_beds_pressure_drop(tmp_path):

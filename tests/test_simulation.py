@@ -27,7 +27,8 @@ def test_run_writes_monitors_summary_vtk_and_pictures(tmp_path):
     sim = cp.Simulation(small_bed(), str(tmp_path), progress=False)
     summary = sim.run()
     monitors = np.genfromtxt(tmp_path / "monitors.csv", delimiter=",", names=True)
-    for column in ("time", "pressure_drop", "parcels", "max_solids_fraction", "wall_time"):
+    for column in ("time", "pressure_drop", "parcels", "max_solids_fraction", "wall_time", "stress_support",
+                   "wall_support"):
         assert column in monitors.dtype.names
     assert monitors["time"][-1] == pytest.approx(0.02)
     assert (monitors["parcels"] == 600).all()
