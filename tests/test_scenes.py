@@ -41,14 +41,36 @@ def window_mean(rows, t0, column="pressure_drop"):
     return float(np.average(rows[column][sel], weights=rows["dt"][sel]))
 
 
+def momentum_residual(sim, summary, rows):
+    """What the run's books leave of the parcels' momentum along −g, over W A T: the gas (the monitored Δp),
+    the solid-stress model and the walls (`stress_support`, `wall_support`) less the buoyant weight W, each
+    integrated over the run from rest, against the parcels' momentum at its end."""
+    area = sim.scene.bed_cross_section(sim.cells)
+    g = np.asarray(sim.scene.gravity, dtype=float)
+    momentum = float(sim.parcels.mass @ (sim.parcels.velocity @ (-g / np.linalg.norm(g))))
+    books = sum(float(rows[key] @ rows["dt"]) for key in ("pressure_drop", "stress_support", "wall_support"))
+    weight = summary["bed_weight_per_area"] * summary["time"]
+    return ((books - weight) * area - momentum) / (weight * area)
+
+
 def test_rotated_bed_carries_the_aligned_beds_pressure_drop(tmp_path):
     """The bed turned 30° about the vertical against the aligned one, over its first 40 ms, while
     the gas lifts the packed bed (no bubbles yet, so no bubbling noise): the pressure drops over
     20–40 ms agree within 3 % (a bound, not yet set against the seed-to-seed scatter), and the
-    rotated bed's inflow is U × the bottom's area (float32 corners of box.stl)."""
+    rotated bed's inflow is U × the bottom's area (float32 corners of box.stl).  In both the books close:
+    the monitored Δp, the solid-stress model's and the walls' support (−0.21 W here, as the gas lifts the
+    packed bed at 1.3 W) less the weight, over the 40 ms, give the parcels' momentum within 2 % of W A T
+    (measured −0.6 / −0.9 %; −0.1 / −0.2 % and +0.2 / +0.2 % at Δt ≤ 0.5 / 0.25 ms): the monitor is the gas's
+    share also over a floor on a grid plane whose lowest layer holds merged cut cells (the rotated bed)."""
     t_end = 0.04
-    aligned = run_scene("uniform_bed", tmp_path / "aligned", t_end)[2]
-    sim, _, rotated = run_scene("uniform_bed_rotated", tmp_path / "rotated", t_end)
+    sim, summary, aligned = run_scene("uniform_bed", tmp_path / "aligned", t_end)
+    assert abs(momentum_residual(sim, summary, aligned)) < 0.02
+    sim, summary, rotated = run_scene("uniform_bed_rotated", tmp_path / "rotated", t_end)
+    assert abs(momentum_residual(sim, summary, rotated)) < 0.02
+    target = sim.cells.merge_target
+    merged = (target >= 0) & (target != np.arange(target.size).reshape(target.shape))
+    axis, floor, _ = sim.scene.end_layers(sim.cells)
+    assert np.take(merged, floor, axis=axis).sum() > 10  # 38 merged cells in the lowest layer
     assert sim.gas.surface_inflow.sum() == pytest.approx(0.8 * 0.10 * 0.02, rel=1e-6)  # float32 box corners
     ratio = window_mean(rotated, 0.02) / window_mean(aligned, 0.02)
     assert abs(ratio - 1) < 0.03, f"rotated / aligned pressure drop {ratio:.4f}"
