@@ -129,6 +129,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"bed weight per area {summary['bed_weight_per_area']:.1f} Pa "
               f"(ratio {summary['pressure_drop_over_bed_weight']:.3f}"
               + (f" ± {se:.3f}, one standard error" if se is not None else "") + ")")
+        if summary.get("stress_support_over_bed_weight") is not None:
+            print(f"carried besides the gas (fractions of the bed weight): the solid-stress model "
+                  f"{summary['stress_support_over_bed_weight']:+.3f}, the walls {summary['wall_support_over_bed_weight']:+.3f}")
     if summary.get("solids_outflow_rate"):
         rate = summary["solids_outflow_rate"]
         line = f"mean solids outflow over the second half {rate:.4g} kg/s"

@@ -427,6 +427,17 @@ def _finite_sorted(times, values):
     return t[ok][order], v[ok][order]
 
 
+def _running_mean(t, values, steps, span: float) -> np.ndarray:
+    """The time average over [t − span, t] (or from the first step's start) at each sample of a per-step
+    series: ``values[k]`` holds over its step (t_k − steps_k, t_k], ``t`` sorted.  Exact for such a
+    series, as the monitors' impulses over Δt are: a short step's large value weighs by its length."""
+    t, v, steps = (np.asarray(a, dtype=float) for a in (t, values, steps))
+    ends = np.concatenate([[t[0] - steps[0]], t])
+    integral = np.concatenate([[0.0], np.cumsum(v * steps)])
+    start = np.maximum(t - span, ends[0])
+    return (integral[1:] - np.interp(start, ends, integral)) / (t - start)
+
+
 def second_half_mean(times, values) -> tuple[float, float]:
     """(t_half, mean): the time average of ``values`` over the second half of the run, t ≥ t_half = (t_0 + t_end)/2.
 
@@ -480,14 +491,19 @@ def time_average(times, values, weights, window_factor: float = 5.0) -> tuple[fl
     return mean, float(np.sqrt(variance * tau_int / n)), tau_int * float(even[1] - even[0])
 
 
-def plot_pressure_drop(path, times, pressure_drop, bed_weight_per_area=None, title="") -> str:
+def plot_pressure_drop(path, times, pressure_drop, bed_weight_per_area=None, title="", carried=None,
+                       steps=None) -> str:
     """Write a PNG (matplotlib, Agg) of the pressure drop [Pa] against time [s] to ``path``; returns the path.
 
     Drawn: the pressure drop as a line; a dashed horizontal line at ``bed_weight_per_area`` [Pa]
     (the pressure drop of a fully fluidized bed: its weight less buoyancy, per bed cross-section);
     the time average over the second half of the run (t ≥ (t_0 + t_end)/2, trapezoidal in time, so
     uneven output intervals weigh right) as a dotted line over that half, with its value (and its
-    ratio to the bed weight) in the legend.
+    ratio to the bed weight) in the legend.  With ``carried`` and ``steps`` (per sample, the weight per
+    area [Pa] the solid-stress model and the walls carried over the step ending there, the monitors'
+    ``stress_support`` + ``wall_support``, and that step's length Δt) also the pressure drop plus it,
+    as a running time average over the last 2 % of the run (per step it jumps with each rebound):
+    where that line stays on the bed weight and Δp does not, the model, not the gas, holds the rest.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -503,6 +519,11 @@ def plot_pressure_drop(path, times, pressure_drop, bed_weight_per_area=None, tit
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     ax.plot(t, dp, color="tab:blue", lw=1.5, marker="o" if t.size <= 30 else None, ms=3, label="pressure drop")
+    if carried is not None:
+        total = np.asarray(pressure_drop, dtype=float) + np.asarray(carried, dtype=float)
+        tc = np.asarray(times, dtype=float)
+        ax.plot(tc, _running_mean(tc, total, steps, 0.02 * (tc[-1] - tc[0] + steps[0])), color="tab:gray",
+                lw=1.0, label="Δp + solid-stress model + walls (running mean)")
     label = f"mean over t ≥ {t_half:.3g} s: {mean:.4g} Pa"
     if bed_weight_per_area is not None:
         w = float(bed_weight_per_area)

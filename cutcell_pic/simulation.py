@@ -170,8 +170,9 @@ class Simulation:
                      title=f"{self.scene.name}  t = {self.state.time:.3f} s", gravity=self.scene.gravity)
         rows = read_monitors(os.path.join(self.out_dir, "monitors.csv"))
         if len(rows["time"]):
+            carried = rows["stress_support"] + rows["wall_support"] if self.mppic and "stress_support" in rows else None
             plot_pressure_drop(os.path.join(self.out_dir, "pressure_drop.png"), rows["time"], rows["pressure_drop"],
-                               self.bed_weight_per_area(), title=self.scene.name)
+                               self.bed_weight_per_area(), title=self.scene.name, carried=carried, steps=rows["dt"])
 
     def _summary(self, status, message, steps0, parcel_steps):
         from .output import time_average

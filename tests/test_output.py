@@ -7,7 +7,7 @@ import pytest
 
 import cutcell_pic as cp
 from cutcell_pic.gas import GasState
-from cutcell_pic.output import (VTKSeries, cell_centred_velocity, plot_pressure_drop, read_series,
+from cutcell_pic.output import (VTKSeries, _running_mean, cell_centred_velocity, plot_pressure_drop, read_series,
                                 second_half_mean, snapshot_png, time_average)
 
 pv = pytest.importorskip("pyvista")
@@ -226,6 +226,20 @@ def test_pressure_drop_plot_and_second_half_mean(tmp_path):
     assert img.shape[:2] == (750, 1200)
     differs = _not_blank(img, 0.03)
     assert differs.mean() < 0.6
+    # with what the solid-stress model and the walls carried: one more line, drawn as a running mean
+    steps = np.full(t.shape, t[1] - t[0])
+    booked = _image(plot_pressure_drop(tmp_path / "books.png", t, dp, 4900.0, carried=4900.0 - dp, steps=steps))
+    assert (np.abs(booked - img).max(axis=-1) > 0.1).sum() > 1000
+    # a per-step series 10 t_k over steps of h: its mean over the span's steps, 10 (t − span/2 + h/2)
+    h, span = t[1] - t[0], 0.1
+    full = t >= span - h
+    assert _running_mean(t, 10.0 * t, steps, span)[full] == pytest.approx(10.0 * (t[full] - span / 2 + h / 2),
+                                                                         abs=1e-12)
+    # a short step's large value weighs by its length: an impulse J over Δt adds J / span to the mean
+    kick = np.where(np.arange(t.size) == 200, 1.0 / 1e-9, 0.0)
+    short = steps.copy()
+    short[200] = 1e-9
+    assert _running_mean(t, kick, short, span)[200:219].max() == pytest.approx(1.0 / span, rel=1e-9)
     # uneven sampling: the trapezoidal average of a ramp over [1, 2] is its midpoint value
     ts = np.array([0.0, 0.5, 1.0, 1.1, 1.5, 2.0])
     t_half, mean = second_half_mean(ts, 10.0 * ts)
