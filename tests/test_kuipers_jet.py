@@ -7,14 +7,16 @@ import numpy as np
 
 from test_scenes import run_scene, window_mean
 
-SEEDS = (0, 1, 2)
+SEEDS = (0, 1, 2, 3, 4)
 
 
 def test_kuipers_jet_carries_its_weight(tmp_path):
-    """Three seeds (~20 s each): every run completes 3 s, and the pressure drop time-averaged over
+    """Five seeds (~20 s each): every run completes 3 s, and the pressure drop time-averaged over
     1.5–3 s and over the seeds is within 5 % of the bed weight per area, the issue's bound.  One run
     scatters by sd ~0.05 about the mean (README: ten CLI seeds 0.933–1.110, mean 0.988; seeds 0–2
-    here 1.003 / 1.039 / 0.997), so a single seed would test the draw more than the model;
+    here 1.003 / 1.039 / 0.997 on an earlier machine, and seeds 0–4 0.947 / 0.961 / 0.969 / 0.960 / 1.098
+    on another, mean 0.987, where three seeds' mean was 0.959), so a single seed would test the draw
+    more than the model, and five give the mean to ~±2 %;
     summary.json records the stress model.  What scatters is the solid-stress model's net force on the
     parcels (`stress_support`, −0.06 to +0.05 of the weight in 3 s runs), not the coupling: in each run
     the gas, that force and the walls together carry the weight within 2 % (measured 0.2–0.5 %; the
