@@ -124,9 +124,10 @@ def main(argv=None):
     if "Garg's rules" in share:
         share = {"push": a_coll - share["Garg's rules"], **share}
     split = " (" + ", ".join(f"{name} {value:+.3f}" for name, value in share.items()) + ")" if share else ""
+    walls = np.average(rows["wall_support"][mon], weights=rows["dt"][mon]) / bed_weight
     print(f"{scene.name} ({stress.name}), t ≥ {args.t0:g} s ({status} at t = {t[-1]:.4g} s), "
           f"fractions of the bed weight: gas (Δp) {dp:.3f}, A_coll {a_coll:+.3f}{split}, "
-          f"left to the floor {1 - dp - a_coll:+.3f}")
+          f"left to the floor {1 - dp - a_coll:+.3f} (the walls' impulses the run booked: {walls:+.3f})")
     if args.walls:
         force, mass = np.moveaxis(np.average(np.array(by_wall)[sel], axis=0, weights=dt[sel]), 1, 0)
         print("By distance from the nearer side wall, quarter cells 0–0.25 … 1.75–2 (the last: 1.75 on): "

@@ -415,16 +415,17 @@ def snapshot_png(path, cells: CutCells, gas_state, eps_s=None, parcels=None, tit
 
 
 # ----------------------------------------------------------------------------------------- plot
-def _finite_sorted(times, values):
+def _finite_sorted(times, values, *more):
+    """(t, values, *more) at the samples where all are finite, in time order."""
     t = np.asarray(times, dtype=float).ravel()
-    v = np.asarray(values, dtype=float).ravel()
-    if t.shape != v.shape:
-        raise ValueError(f"times ({t.size}) and pressure_drop ({v.size}) need one value each per output")
-    ok = np.isfinite(t) & np.isfinite(v)
+    series = [np.asarray(a, dtype=float).ravel() for a in (values, *more)]
+    if any(a.shape != t.shape for a in series):
+        raise ValueError(f"times ({t.size}) and pressure_drop ({series[0].size}) need one value each per output")
+    ok = np.isfinite(t) & np.logical_and.reduce([np.isfinite(a) for a in series])
     if not ok.any():
         raise ValueError("no finite (time, pressure drop) pair to plot")
     order = np.argsort(t[ok], kind="stable")
-    return t[ok][order], v[ok][order]
+    return (t[ok][order], *(a[ok][order] for a in series))
 
 
 def _running_mean(t, values, steps, span: float) -> np.ndarray:
@@ -520,9 +521,10 @@ def plot_pressure_drop(path, times, pressure_drop, bed_weight_per_area=None, tit
     ax = fig.add_subplot(1, 1, 1)
     ax.plot(t, dp, color="tab:blue", lw=1.5, marker="o" if t.size <= 30 else None, ms=3, label="pressure drop")
     if carried is not None:
-        total = np.asarray(pressure_drop, dtype=float) + np.asarray(carried, dtype=float)
-        tc = np.asarray(times, dtype=float)
-        ax.plot(tc, _running_mean(tc, total, steps, 0.02 * (tc[-1] - tc[0] + steps[0])), color="tab:gray",
+        if steps is None:
+            raise ValueError("carried needs steps: the length of the step each sample closes")
+        tc, total, dt = _finite_sorted(times, np.add(pressure_drop, carried), steps)
+        ax.plot(tc, _running_mean(tc, total, dt, 0.02 * (tc[-1] - tc[0] + dt[0])), color="tab:gray",
                 lw=1.0, label="Δp + solid-stress model + walls (running mean)")
     label = f"mean over t ≥ {t_half:.3g} s: {mean:.4g} Pa"
     if bed_weight_per_area is not None:

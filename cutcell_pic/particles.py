@@ -522,8 +522,9 @@ class ParticlePhase:
         ``impulses`` (2 × 3) [kg m/s]: the momentum the solid-stress model gave the parcels,
         Σ_p m_p (V_p^{n+1} − Ṽ_p), and what the walls gave those that stayed, Σ_p m_p (V_after −
         V_before) — neither is an exchange with the gas, so with the drag, the pressure force and
-        gravity they close the parcels' momentum balance, and their vertical parts are the weight
-        the model and the walls carry (`Simulation`'s ``stress_support`` and ``wall_support``)."""
+        gravity they close the parcels' momentum balance (less the momentum of the parcels that left,
+        and of those an inlet adds), and their vertical parts are the weight the model and the walls
+        carry (`Simulation`'s ``stress_support`` and ``wall_support``)."""
         stress = self.settings.stress
         tau, chi = stress.cell_fields(eps_s)
         limited = stress.packing_rules and stress.case_1a and stress.wall_supported

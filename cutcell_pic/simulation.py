@@ -83,6 +83,8 @@ class Simulation:
         self.series = VTKSeries(os.path.join(self.out_dir, "vtk"), self.cells)
         monitor_path = os.path.join(self.out_dir, "monitors.csv")
         mode = "a" if restart and os.path.exists(monitor_path) else "w"
+        if mode == "a":
+            _extend_monitor_columns(monitor_path)
         status, message = "completed", ""
         wall0 = time.perf_counter() - self.wall_before
         steps0 = self.state.n_steps
@@ -188,10 +190,13 @@ class Simulation:
         outflow = float((rows["solids_mass_out"][-1] - rows["solids_mass_out"][start]) / span) if span > 0 else None
         weight = self.bed_weight_per_area()
         # what the solid-stress model and the walls carried: with Δp (the gas) the bed's weight, less
-        # the parcels' change of momentum (`ParticlePhase.advance`)
-        shares = {f"{key}_over_bed_weight": float(np.average(rows[key][second_half], weights=rows["dt"][second_half])
-                                                  / weight) if (weight and second_half.any() and key in rows) else None
-                  for key in ("stress_support", "wall_support")}
+        # the parcels' change of momentum and what parcels leaving or entering take or bring
+        # (`ParticlePhase.advance`); rows of an earlier version's run, restarted, hold none (nan)
+        shares = {}
+        for key in ("stress_support", "wall_support"):
+            booked = second_half & np.isfinite(rows[key])
+            shares[f"{key}_over_bed_weight"] = (float(np.average(rows[key][booked], weights=rows["dt"][booked]) / weight)
+                                                if weight and booked.any() else None)
         wall = self.wall_before
         steps = self.state.n_steps - steps0
         s = self.scene
@@ -262,6 +267,22 @@ class Simulation:
                                   f"{self.threads}: it continues the run to round-off, not bit for bit")
                 self.mppic.deposit()
         self.gas.reset_factorizations()
+
+
+def _extend_monitor_columns(path):
+    """Give a monitors.csv that an earlier version wrote (fewer columns) today's header, its rows nan in
+    the columns they lack, so that the rows a restart appends line up with it."""
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+    if tuple(reader.fieldnames or ()) == MONITOR_COLUMNS:
+        return
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, MONITOR_COLUMNS, restval="nan", extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
 
 
 def read_monitors(path) -> dict:

@@ -491,12 +491,15 @@ def test_advance_reports_the_impulses_that_close_the_parcels_momentum(name):
     In gas at rest (u = 0, p = 0) Ṽ = (V^n + Δt g) / (1 + Δt β̃_p/ρ_p), with the β̃_p the step recorded, so
     the two close the parcels' momentum, Σ m_p (V^{n+1} − Ṽ) = A + W, per axis to round-off: with Garg's
     rules acting (the wall shell at ε_s ≈ 0.3, ε_cp = 0.25) and with no stress model, where A is 0 and the
-    walls alone close it.  The walls' net impulse (reflections all round the vessel, mostly cancelling) and
-    A with the rules on lie far above that round-off."""
+    walls alone close it (so A takes nothing of the walls').  The walls' net impulse (reflections all round
+    the vessel, mostly cancelling) and A with the rules on lie far above that round-off.  On two threads,
+    whose ranges each count their own, the same impulses to round-off."""
     gravity = np.array([0.0, 0.0, -G])
-    for stress in (StressModel("garg", eps_cp=0.25), NO_STRESS):
+    booked = {}
+    garg = StressModel("garg", eps_cp=0.25)
+    for stress, threads in ((garg, 1), (NO_STRESS, 1), (garg, 2)):
         geom, cells, parcels = dense_wall_parcels(name, 0.5)
-        phase = ParticlePhase(cells, geom, ParticleSettings(stress=stress))
+        phase = ParticlePhase(cells, geom, ParticleSettings(stress=stress), threads=threads)
         u, p, _, _ = zero_gas(cells)
         eps_s, v_s, _, _ = phase.deposit(parcels)
         v_n, dt = parcels.velocity.copy(), 2e-4
@@ -512,6 +515,8 @@ def test_advance_reports_the_impulses_that_close_the_parcels_momentum(name):
             assert not stress_impulse.any()
         else:
             assert np.abs(stress_impulse).max() > 1e-5 * momentum
+        booked[threads, stress.name] = phase.impulses
+    np.testing.assert_allclose(booked[2, "garg"], booked[1, "garg"], rtol=0, atol=1e-13 * momentum)
 
 
 @pytest.mark.parametrize("name,threshold", CASES)

@@ -9,6 +9,7 @@ import pytest
 import cutcell_pic as cp
 from cutcell_pic.cli import main
 from cutcell_pic.output import read_series
+from cutcell_pic.simulation import MONITOR_COLUMNS
 
 
 def small_bed(**kw):
@@ -85,6 +86,25 @@ def test_restart_continues_exactly(tmp_path, threads):
         other = cp.Simulation(fed_bed(), str(tmp_path / "other"), progress=False)
         with pytest.warns(UserWarning, match="2 parcel threads, this one has 1: it continues the run to round-off"):
             other._load_checkpoint(str(tmp_path / "split" / "checkpoint.npz"))
+
+
+def test_restart_into_an_earlier_versions_monitors_keeps_its_rows(tmp_path):
+    """A run whose monitors.csv an earlier version wrote, without the stress and wall columns, restarted:
+    its rows are kept (nan in the columns they lack) and the new rows line up under today's header;
+    the summary's shares come from the rows that have them."""
+    first = cp.Simulation(small_bed(), str(tmp_path), progress=False)
+    first.run(t_end=0.01)
+    path = tmp_path / "monitors.csv"
+    old = [line.split(",")[:8] for line in path.read_text().splitlines()]
+    path.write_text("\n".join(",".join(fields) for fields in old) + "\n")
+    second = cp.Simulation(small_bed(), str(tmp_path), progress=False)
+    summary = second.run(restart=str(tmp_path / "checkpoint.npz"))
+    rows = np.genfromtxt(path, delimiter=",", names=True)
+    assert rows.dtype.names == MONITOR_COLUMNS and len(rows) == second.state.n_steps
+    earlier = rows["time"] <= 0.01 + 1e-12
+    np.testing.assert_array_equal(rows["pressure_drop"][earlier], [float(f[2]) for f in old[1:]])
+    assert np.isnan(rows["stress_support"][earlier]).all() and np.isfinite(rows["stress_support"][~earlier]).all()
+    assert summary["stress_support_over_bed_weight"] is not None
 
 
 def test_bad_input_is_a_clear_error(tmp_path, capsys):
