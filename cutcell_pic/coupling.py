@@ -93,5 +93,6 @@ class MPPIC:
         info["parcels_added"] = added
         info["parcels_left"] = left
         info["stress_impulse"], info["wall_impulse"] = self.particles.impulses
+        info["mass_left"] = self.particles.mass_left
         info["max_solids_fraction"] = float(self.fields[0].max()) if self.fields[0].size else 0.0
         return info

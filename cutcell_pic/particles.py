@@ -314,6 +314,7 @@ class ParticlePhase:
                       for _ in range(self.threads)]
         self._advanced = False  # the sums hold the parcels the last advance moved
         self.impulses = np.zeros((2, 3))  # the last advance's A_coll and wall impulses (`advance`)
+        self.mass_left = 0.0  # and the mass of the parcels that left in it
         # what `advance` reads per node: u_d and the stress gradients per d-face; ε_s, v_s and ∇p per cell
         # (the ∇p pack's fourth column stays zero: it only pads a row to 32 bytes)
         self._packs = ([np.empty((a.size, 4)) for a in self.aperture], np.empty((nx * ny * nz, 4)),
@@ -524,7 +525,8 @@ class ParticlePhase:
         V_before) — neither is an exchange with the gas, so with the drag, the pressure force and
         gravity they close the parcels' momentum balance (less the momentum of the parcels that left,
         and of those an inlet adds), and their vertical parts are the weight the model and the walls
-        carry (`Simulation`'s ``stress_support`` and ``wall_support``)."""
+        carry (`Simulation`'s ``stress_support`` and ``wall_support``).  Sets ``mass_left`` [kg], the
+        mass of the parcels that left."""
         stress = self.settings.stress
         tau, chi = stress.cell_fields(eps_s)
         limited = stress.packing_rules and stress.case_1a and stress.wall_supported
@@ -551,7 +553,8 @@ class ParticlePhase:
                   np.asarray(gravity, dtype=float), stress.parameters(), mode, walls)
         ranges = self._over_ranges(parcels, lambda part, sums: _advance(*part, *fields, *sums))
         self._advanced = True
-        self.impulses = np.sum([impulses for _, *impulses in ranges], axis=0)
+        self.impulses = np.sum([(stress, walls) for _, stress, walls, _ in ranges], axis=0)
+        self.mass_left = sum(mass for *_, mass in ranges)
         return sum(left for left, *_ in ranges)
 
     def wall_supported_packs(self, packed: np.ndarray, gravity) -> np.ndarray:
@@ -1013,7 +1016,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
     """Drag and body force (implicit), A_coll, the move and the walls, for every active parcel, each
     parcel that stays then added to the sums at its new position, as `_deposit` adds it; returns
     the number of parcels that left, A_coll's impulse Σ m_p (V − Ṽ) and the walls' impulse on the
-    parcels that stayed (3-tuples).
+    parcels that stayed (3-tuples), and the mass of those that left.
 
     pack_d (faces of axis d, 4): u_d, ∂p/∂x_d (not read), ∂τ/∂x_d and ∂χ/∂x_d (`_pack_faces`);
     pack_c (cells, 4): ε_s and v_s; pack_g (cells, 4): ∇p (`_pack_cell_gradient`) — packed so each
@@ -1034,6 +1037,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
     m = np.empty(4, dtype=np.int64)
     n_left = 0
     a0 = a1 = a2 = w0 = w1 = w2 = 0.0  # the impulses of A_coll and of the walls
+    mass_left = 0.0
     for n in range(position.shape[0]):
         if status[n] != PARCEL_ACTIVE:
             continue
@@ -1076,6 +1080,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
             if wall_step(n, start, position, velocity, status, triangles, normals, outlet_facet, facet_ptr,
                          facet_index, kappa, lo3, hi3, h3, kinds, e_n, e_t):
                 n_left += 1
+                mass_left += mass
                 continue
             w0 += mass * (velocity[n, 0] - v0)
             w1 += mass * (velocity[n, 1] - v1)
@@ -1098,7 +1103,7 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
         else:
             wall_stencil(s0, s1, s2, ci, cj, ck, dims, nodes, idx, w, m)
             _scatter_listed(cell_sums, face_sums, idx, w, m, vp, beta * vp, v)
-    return n_left, (a0, a1, a2), (w0, w1, w2)
+    return n_left, (a0, a1, a2), (w0, w1, w2), mass_left
 
 
 @njit(cache=True, inline="always", error_model="numpy")

@@ -139,12 +139,10 @@ class Simulation:
     def _step(self, dt):
         if self.mppic is None:
             return self.gas.step(self.state, dt)
-        before = float(self.parcels.mass.sum())
         self.step_eps_s = self.mppic.fields[0]  # set since `initial_state` (and a restart's deposit)
         info = self.mppic.step(self.state, dt)
         self.parcels = self.mppic.parcels
-        added = self.parcels.mass[len(self.parcels) - info["parcels_added"]:].sum() if info["parcels_added"] else 0.0
-        self.mass_out += before + added - float(self.parcels.mass.sum())
+        self.mass_out += info["mass_left"]
         if self.state.n_steps % 20 == 0:
             self.parcels.sort_by_cell(self.cells.grid)  # keeps gathers and scatters in memory order
             self.mppic.deposit()  # the fields as a restart sees them: summed in the new order
