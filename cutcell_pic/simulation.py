@@ -170,7 +170,7 @@ class Simulation:
                      title=f"{self.scene.name}  t = {self.state.time:.3f} s", gravity=self.scene.gravity)
         rows = read_monitors(os.path.join(self.out_dir, "monitors.csv"))
         if len(rows["time"]):
-            carried = rows["stress_support"] + rows["wall_support"] if self.mppic and "stress_support" in rows else None
+            carried = rows["stress_support"] + rows["wall_support"] if self.mppic else None
             plot_pressure_drop(os.path.join(self.out_dir, "pressure_drop.png"), rows["time"], rows["pressure_drop"],
                                self.bed_weight_per_area(), title=self.scene.name, carried=carried, steps=rows["dt"])
 
@@ -271,10 +271,10 @@ def _extend_monitor_columns(path):
     """Give a monitors.csv that an earlier version wrote (fewer columns) today's header, its rows nan in
     the columns they lack, so that the rows a restart appends line up with it."""
     with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        rows = list(reader)
-    if tuple(reader.fieldnames or ()) == MONITOR_COLUMNS:
-        return
+        if tuple(next(csv.reader(f), ())) == MONITOR_COLUMNS:
+            return
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
     tmp = path + ".tmp"
     with open(tmp, "w", newline="") as f:
         writer = csv.DictWriter(f, MONITOR_COLUMNS, restval="nan", extrasaction="ignore")

@@ -19,7 +19,7 @@ def test_kuipers_jet_carries_its_weight(tmp_path):
     more than the model, and five give the mean to ~±2 %;
     summary.json records the stress model.  What scatters is the solid-stress model's net force on the
     parcels (`stress_support`, −0.06 to +0.05 of the weight in 3 s runs), not the coupling: in each run
-    the gas, that force and the walls together carry the weight within 2 % (measured 0.2–0.5 %; the
+    the gas, that force and the walls together carry the weight within 2 % (measured 0.1–0.5 %; the
     rest is the bed's change of momentum over the window)."""
     ratios = []
     for seed in SEEDS:
