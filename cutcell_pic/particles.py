@@ -35,7 +35,7 @@ from .drag import drag_law_id, drag_per_volume
 from .errors import CutCellPicError
 from .interpolate import (counts_all_nodes, gather_plain, gather_rows, grid_coordinates, interior_cells, node_masks,
                           plain_corner, plain_weight, trilinear_node, trilinear_total, wall_stencil)
-from .stress import StressModel, corrected_component, stress_scale
+from .stress import StressModel, corrected_component, sloped_case_1a, stress_scale
 from .walls import (BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, count_crossings, meets_no_wall, periodic_image,
                     wall_clearance, wall_step)
 
@@ -43,7 +43,9 @@ from .walls import (BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, count_cross
 MIN_SEED_FRACTION = 0.05  # cells with less fluid get no parcel at seeding
 STRESS_FREE = 2  # `_advance` mode of a cell cut by an outlet
 OVERPACKED = 3  # `_advance` mode of a cell at ε_s ≥ eps_max
+SLOPED = 4  # `_advance` mode of a cell held by a sloped seat: case 1a along the seat's normal
 SEAT_SLOPE = 0.05  # least component along g of a wall's unit normal for a pack to rest on it (~3° off vertical)
+FLAT_SEAT = 1e-9  # a seat with a facet whose unit normal is within this of g is a floor: case 1a along g
 
 
 class ParcelError(CutCellPicError, ValueError):
@@ -304,7 +306,8 @@ class ParticlePhase:
         self.interior = interior_cells(self.kappa, *self.aperture)
         self.clearance = wall_clearance(cells.facet_ptr, self.kappa)
         self.everywhere = np.ones(self.kappa.shape, dtype=np.bool_)  # case 1a unrestricted (or not used)
-        self._seats = {}  # gravity → the cells a pack can rest on (`wall_supported_packs`)
+        self._no_slope = np.zeros((1, 1, 1, 3))  # read only in `SLOPED` cells, which then there are none of
+        self._seats = {}  # gravity → the cells a pack can rest on and their slopes (`wall_supported_packs`)
         nx, ny, nz = grid.shape
         # Σ w V_p, Σ w V_p v_p per cell and Σ w β̃ V_p, Σ w β̃ V_p v_p,d per d-face, filled by `advance` or
         # `deposit`: one set per thread
@@ -530,12 +533,14 @@ class ParticlePhase:
         stress = self.settings.stress
         tau, chi = stress.cell_fields(eps_s)
         limited = stress.packing_rules and stress.case_1a and stress.wall_supported
-        rebound = self.wall_supported_packs(chi > 0, gravity) if limited else self.everywhere
+        rebound, slope = self._held_packs(chi > 0, gravity) if limited else (self.everywhere, self._no_slope)
         # an outlet is an opening, not a floor: the parcels in a cell it cuts fall out freely (no
         # A_coll), while its packing still holds back the cells above, so it cannot overfill
         # (taken as cells like any other, a packed outlet cell stood on its outlet facets and
         # Garg's rules rebounded every parcel in and above it: the hopper never discharged)
         mode = rebound.view(np.int8)
+        if limited:
+            mode = np.where(rebound & slope.any(axis=-1), np.int8(SLOPED), mode)
         if stress.packing_rules and stress.eps_max is not None:
             mode = np.where(eps_s >= stress.eps_max, np.int8(OVERPACKED), mode)
         if self.has_outlet_cells:
@@ -550,7 +555,7 @@ class ParticlePhase:
                  float(self.settings.restitution_tangential))
         fields = (float(dt), self.lo, self.inv_h, self.shape, self.kappa, self.nodes, self.interior, self.clearance,
                   packs[0], packs[1], packs[2], pack_c, pack_g, self.drag_id, float(rho_g), float(mu_g),
-                  np.asarray(gravity, dtype=float), stress.parameters(), mode, walls)
+                  np.asarray(gravity, dtype=float), stress.parameters(), mode, slope, walls)
         ranges = self._over_ranges(parcels, lambda part, sums: _advance(*part, *fields, *sums))
         self._advanced = True
         self.impulses = np.sum([(stress, walls) for _, stress, walls, _ in ranges], axis=0)
@@ -561,54 +566,105 @@ class ParticlePhase:
         """Cells in, or next to (26-neighbours), a pack that rests on a wall: a 26-connected group of
         packed cells with a cell against a wall that gravity pushes it on (a box wall on the low
         side along gravity, or a cut cell whose wall normal has a component along g above
-        `SEAT_SLOPE`; an outlet holds nothing up)."""
+        `SEAT_SLOPE`), less the packed cells standing on an opening (a column of packed cells,
+        along gravity's axis, down to a cell an outlet cuts: what holds them up is leaving)."""
+        return self._held_packs(packed, gravity)[0]
+
+    def _held_packs(self, packed, gravity):
+        """(`wall_supported_packs`, slope): per cell the unit normal of the sloped seat whose case 1a
+        acts there (zero where a floor holds the pack, or none): the seat at the foot of the cell's
+        column of packed cells (along gravity's axis), for a cell next to the pack the one of a held
+        cell beside it."""
         g = tuple(float(v) for v in gravity)
-        seat = self._seats.get(g)
-        if seat is None:
-            size = np.linalg.norm(g)
-            down = np.asarray(g) / size if size > 0 else np.zeros(3)
-            # beyond the faceting of a vertical wall: the cut pieces of the rotated box's walls carry
-            # g-components up to ~2e-15, the gmsh cylinder's triangles (1 cm) up to 0.02; as seats they
-            # held every pack along the side walls (the rotated bed: 142 cells, 3.5 % of its weight; the
-            # cylinder bed: 5.8 %), where the aligned box's walls hold none.  Real seats are far steeper:
-            # the hopper's cone 0.47, the cylinder bed's cells where its floor meets its wall ≥ 0.1
-            seat = (self.cells.wall_area > 0) & (self.cells.wall_normal @ down > SEAT_SLOPE) & ~self.outlet_cell
-            for d in range(3):
-                side = 0 if g[d] < 0 else 1
-                if g[d] != 0.0 and self.box_kind[d, side] == BOX_WALL:
-                    seat[(slice(None),) * d + (0 if side == 0 else -1,)] = True
-            self._seats[g] = seat
-        return _held_packs(packed, seat)
+        if g not in self._seats:
+            self._seats[g] = self._seat_cells(np.asarray(g))
+        seat, seat_slope, axis, downward = self._seats[g]
+        # gravity's axis last, its low side first: the columns run up along the last index
+        low_first = slice(None, None, -downward)
+        held, slope = _held_packs(*(np.ascontiguousarray(np.moveaxis(a, axis, 2)[:, :, low_first])
+                                    for a in (packed, seat, seat_slope, self.outlet_cell)))
+        return tuple(np.ascontiguousarray(np.moveaxis(a[:, :, low_first], 2, axis)) for a in (held, slope))
+
+    def _seat_cells(self, g):
+        """(seat, seat slope, gravity's axis, ±1 along it) for `wall_supported_packs`: the seats, and
+        each seat's unit wall normal where it is sloped; a seat holding a facet within `FLAT_SEAT`
+        of g (a box wall below the bed, a floor facet even where a side wall meets it) is a floor."""
+        size = np.linalg.norm(g)
+        down = g / size if size > 0 else np.zeros(3)
+        axis = int(np.argmax(np.abs(g)))
+        cells = self.cells
+        # beyond the faceting of a vertical wall: the cut pieces of the rotated box's walls carry
+        # g-components up to ~2e-15, the gmsh cylinder's triangles (1 cm) up to 0.02; as seats they
+        # held every pack along the side walls (the rotated bed: 142 cells, 3.5 % of its weight; the
+        # cylinder bed: 5.8 %), where the aligned box's walls hold none.  Real seats are far steeper:
+        # the hopper's cone 0.47, the cylinder bed's cells where its floor meets its wall ≥ 0.1
+        seat = (cells.wall_area > 0) & (cells.wall_normal @ down > SEAT_SLOPE) & ~self.outlet_cell
+        owner = np.repeat(np.arange(self.grid.n_cells), np.diff(cells.facet_ptr))
+        floor = np.zeros(self.grid.n_cells, dtype=bool)
+        floor[owner[self.geom.normals[cells.facet_index] @ down >= 1.0 - FLAT_SEAT]] = True
+        norm = np.linalg.norm(cells.wall_normal, axis=-1, keepdims=True)
+        sloped = seat & ~floor.reshape(seat.shape)
+        seat_slope = np.where(sloped[..., None], cells.wall_normal / np.where(norm > 0, norm, 1.0), 0.0)
+        for d in range(3):
+            side = 0 if g[d] < 0 else 1
+            if g[d] != 0.0 and self.box_kind[d, side] == BOX_WALL:
+                end = (slice(None),) * d + (0 if side == 0 else -1,)
+                seat[end] = True
+                seat_slope[end] = 0.0
+        return seat, seat_slope, axis, -1 if g[axis] < 0 else 1
 
 
 @njit(cache=True, error_model="numpy")
-def _held_packs(packed, seat):
+def _held_packs(packed, seat, seat_slope, opening):
     """The packed cells 26-connected through packed cells to a packed ``seat`` cell, and their
-    26-neighbours (`ParticlePhase.wall_supported_packs`)."""
+    26-neighbours, none of them standing on an ``opening`` (`ParticlePhase.wall_supported_packs`);
+    and per cell the slope case 1a acts along there (`ParticlePhase._held_packs`).  Gravity along
+    the last axis, pointing to its low end: each column runs up from k = 0."""
     nx, ny, nz = packed.shape
+    over = np.zeros((nx, ny, nz), dtype=np.bool_)  # an opening, or packed down to one
+    column = np.zeros((nx, ny, nz, 3))  # the slope of the seat at the foot of the packed column
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                below = k > 0 and packed[i, j, k - 1]
+                over[i, j, k] = opening[i, j, k] or (packed[i, j, k] and k > 0 and over[i, j, k - 1])
+                if packed[i, j, k] and seat[i, j, k]:
+                    column[i, j, k] = seat_slope[i, j, k]
+                elif packed[i, j, k] and below:
+                    column[i, j, k] = column[i, j, k - 1]
     held = np.zeros((nx, ny, nz), dtype=np.bool_)
     stack = np.empty((nx * ny * nz, 3), dtype=np.int64)  # each cell is pushed at most once
     top = 0
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
-                if packed[i, j, k] and seat[i, j, k]:
+                if packed[i, j, k] and seat[i, j, k] and not over[i, j, k]:
                     held[i, j, k] = True
                     stack[top, 0], stack[top, 1], stack[top, 2] = i, j, k
                     top += 1
     out = np.zeros((nx, ny, nz), dtype=np.bool_)
+    slope = np.zeros((nx, ny, nz, 3))
     while top > 0:
         top -= 1
         i, j, k = stack[top, 0], stack[top, 1], stack[top, 2]
         for a in range(max(i - 1, 0), min(i + 2, nx)):
             for b in range(max(j - 1, 0), min(j + 2, ny)):
                 for c in range(max(k - 1, 0), min(k + 2, nz)):
-                    out[a, b, c] = True
+                    if over[a, b, c]:
+                        continue
                     if packed[a, b, c] and not held[a, b, c]:
                         held[a, b, c] = True
                         stack[top, 0], stack[top, 1], stack[top, 2] = a, b, c
                         top += 1
-    return out
+                    if not out[a, b, c]:  # a held cell's own column's slope, set below, overrides this
+                        out[a, b, c] = True
+                        slope[a, b, c] = column[i, j, k]
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if held[i, j, k]:
+                    slope[i, j, k] = column[i, j, k]
+    return out, slope
 
 
 @njit(cache=True, error_model="numpy")
@@ -1012,7 +1068,7 @@ def _scatter_rows(sums, idx, w, base, m, amount, v):
 @njit(cache=True, error_model="numpy", nogil=True)
 def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo, inv_h, shape, kappa, nodes,
              interior, clearance, pack_x, pack_y, pack_z, pack_c, pack_g, drag_id, rho_g, mu_g, gravity, stress_params,
-             mode, walls, cell_sums, face_sums):
+             mode, slope, walls, cell_sums, face_sums):
     """Drag and body force (implicit), A_coll, the move and the walls, for every active parcel, each
     parcel that stays then added to the sums at its new position, as `_deposit` adds it; returns
     the number of parcels that left, A_coll's impulse Σ m_p (V − Ṽ) and the walls' impulse on the
@@ -1023,7 +1079,9 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
     node's values share a cache line.
     mode (cells): 1 where Garg's case 1a may act (`ParticlePhase.wall_supported_packs`), 0 where
     it may not, ``OVERPACKED`` at ε_s ≥ eps_max (the rebound along every direction, which
-    includes case 1a's), ``STRESS_FREE`` in cells cut by an outlet (no A_coll: the parcels leave).
+    includes case 1a's), ``STRESS_FREE`` in cells cut by an outlet (no A_coll: the parcels leave),
+    ``SLOPED`` where case 1a acts along the unit normal ``slope`` (cells, 3) of a sloped seat
+    (`sloped_case_1a`) instead of along g.
     clearance (cells): the `wall_clearance` levels (`meets_no_wall` skips the wall tests).
     walls: (triangles, normals, outlet_facet, facet_ptr, facet_index, hi, h, box_kind, e_n, e_t) of `wall_step`.
     """
@@ -1067,6 +1125,9 @@ def _advance(position, velocity, weight, diameter, density, drag, status, dt, lo
                                scale, here)
         t2, v2 = _new_velocity(velocity[n, 2], uz, dpz, (tz, cz), vs2, gravity[2], dt, rho_p, rate, stress_params,
                                scale, here)
+        if here == SLOPED:
+            v0, v1, v2 = sloped_case_1a(stress_params, v0, v1, v2, cx, cy, cz, slope[ci, cj, ck, 0],
+                                        slope[ci, cj, ck, 1], slope[ci, cj, ck, 2])
         vp = _parcel_volume(weight[n], diameter[n])
         mass = rho_p * vp
         a0 += mass * (v0 - t0)

@@ -46,7 +46,16 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
     (Δp ≈ 0.9 W/A; the measured momentum budget in the solids).  With ``wall_supported``
     (default) case 1a acts only in packs connected through packed cells (ε_s ≥ ε_cp,
     26-neighbours) to a wall that gravity pushes them against, and in the cells next to them
-    (`ParticlePhase.wall_supported_packs`); the other rules act everywhere.
+    (`ParticlePhase.wall_supported_packs`); the other rules act everywhere.  Two more rules of this
+    package for walls that are not floors: a packed column standing on an opening (down along g to
+    a cell an outlet cuts) is not held, and where a pack's column stands on a sloped seat (a wall
+    with no facet within 1e-9 of horizontal, such as a hopper's cone) case 1a acts along that
+    seat's unit normal instead of along g (`sloped_case_1a`), so the pack slides along a
+    frictionless cone.  Along g, case 1a stopped every parcel moving down through the hopper's pack
+    where the cell below was the denser: its cone stood as a floor, a narrow channel drained over
+    the outlet (funnel flow) at 0.58–0.61 × Beverloo's rate on 1–0.625 cm cells; with both rules the
+    whole pack moves down (mass flow, as a frictionless 28° cone gives) at 0.76 / 0.73 / 0.67 × on
+    1 / 0.8 / 0.625 cm cells (docs/measurements.md).
 
 ``"mfix-exa"`` — the later MFIX / MFiX-Exa limiter: Snider's stress and per-direction limiter with
     the drag implicit in the correction, δV = −Δt ∇τ / (ρ_p ε_s (1 + Δt/τ_p)), clipped against
@@ -204,3 +213,19 @@ def corrected_component(params, u, big_u, grad_tau, grad_chi, gravity, scale, re
                                              and u * gravity > 0.0):
         u = -e1 * u
     return u
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def sloped_case_1a(params, v0, v1, v2, c0, c1, c2, n0, n1, n2):
+    """Garg's case 1a in a pack held by a sloped seat, along the seat's unit normal n (into the
+    wall) instead of along g: a parcel moving towards the seat (V·n > 0) into denser packing
+    (∇χ·n > 0, c = ∇χ at the parcel) rebounds along n, V ← V − (1 + e1)(V·n) n, and keeps its
+    slide along the seat, as a frictionless wall lets it.  On a floor n = ĝ and this is case 1a as
+    `corrected_component` applies it, u_g = −e1 u_g.  This package's extension of Garg et al. (2013)
+    to sloped walls: along g, case 1a stopped every parcel moving down through a pack on the
+    hopper's cone, so the cone held its pack as a floor would."""
+    vn = v0 * n0 + v1 * n1 + v2 * n2
+    if params[4] > 0.5 and vn > 0.0 and c0 * n0 + c1 * n1 + c2 * n2 > 0.0:
+        push = (1.0 + params[2]) * vn
+        return v0 - push * n0, v1 - push * n1, v2 - push * n2
+    return v0, v1, v2

@@ -4,7 +4,8 @@ A 20 cm cylinder on a cone (half-angle 28°) narrowing to a 4 cm outlet disc at 
 deep with 2 mm glass beads (ρ_p = 2500 kg/m³) at ε_s = 0.58, at rest; the parcels leave through the
 outlet facets, and the air follows them freely (pressure outlets on the outlet disc and on the
 top disc at 40 cm).  Garg's model holds the packing (the parcels in the cells the outlet cuts
-fall out without A_coll); no wall friction.  The mean discharge rate over the second half of the run, in summary.json
+fall out without A_coll; case 1a acts along the cone's normal, and not over the outlet, so the
+pack slides down the cone as a whole: mass flow); no wall friction.  The mean discharge rate over the second half of the run, in summary.json
 ("solids_outflow_rate"), is compared with Beverloo, Leniger & van de Velde (1961, Chem. Eng. Sci.
 15, 260): W = C ρ_b √g (D_o − k d_p)^{5/2}, C = 0.58, k = 1.4, ρ_b = ε_s ρ_p (0.70 kg/s here;
 their flat-bottomed bins; a cone discharges somewhat faster).

@@ -26,7 +26,8 @@ from cutcell_pic.drag import DRAG_LAWS, drag_law_id, drag_per_volume
 from cutcell_pic.interpolate import (counts_all_nodes, grid_coordinates, node_masks, plain_corner, plain_weight,
                                      trilinear_node, trilinear_total, wall_stencil)
 from cutcell_pic.particles import ParcelError, Parcels, ParticlePhase, ParticleSettings, points_in_fluid, seed_parcels
-from cutcell_pic.stress import STRESS_MODELS, StressModel, corrected_component
+from cutcell_pic.scene import grid_around
+from cutcell_pic.stress import STRESS_MODELS, StressModel, corrected_component, sloped_case_1a
 from cutcell_pic.walls import BOX_WALL, OPEN_CELL, PARCEL_ACTIVE, meets_no_wall, wall_clearance, wall_step
 
 GEOMETRIES = Path(__file__).resolve().parent.parent / "geometries"
@@ -594,6 +595,58 @@ def test_case_1a_acts_only_in_packs_held_by_a_wall():
     np.testing.assert_array_equal(held, expected)
     flipped = phase.wall_supported_packs(packed, (0.0, 0.0, 9.81))  # now the roof holds its column
     assert flipped[1, 6, 7] and flipped[1, 6, 5] and not flipped[1, 1, 0] and not flipped[5, 5, 3]
+
+
+def test_a_pack_on_the_hoppers_cone_is_held_along_the_cones_normal_and_none_over_its_outlet():
+    """`ParticlePhase._held_packs` on geometries/hopper.stl (cone half-angle 28°, a 4 cm outlet disc at
+    z = 0; 1 cm cells), every fluid cell packed: no packed cell whose column (along g) runs down to a
+    cell the outlet cuts is held, nor marked beside a held one, and every other fluid cell is; where
+    the column stands on the cone, case 1a acts along the cone's unit normal (out of the fluid: its
+    component along g is sin 28° = 0.469 for the smooth cone, its horizontal part points away from
+    the axis); with the outlet taken as a wall instead, the whole pack is held.  In a closed box
+    the floor holds its packs along g (no slope), as before this rule."""
+    geom = cp.load_geometry(GEOMETRIES / "hopper.stl")
+    outlet = cp.select_facets(geom, plane=((0, 0, 0), (0, 0, -1)))
+    grid = grid_around(*geom.bounds, 0.01, on_planes=(False, False, True), offset=0.5)  # as examples/hopper.py
+    cells = cp.cut_cells(grid, geom)
+    phase = ParticlePhase(cells, geom, ParticleSettings(outlet_facets=outlet))
+    fluid = cells.volume_fraction > 0
+    held, slope = phase._held_packs(fluid, (0.0, 0.0, -G))
+    over_outlet = np.maximum.accumulate(phase.outlet_cell, axis=2) & fluid  # every fluid cell is packed
+    assert over_outlet.sum() > 20 * phase.outlet_cell.sum() > 0
+    np.testing.assert_array_equal(held & fluid, fluid & ~over_outlet)
+    sloped = (np.linalg.norm(slope, axis=-1) > 0) & fluid
+    np.testing.assert_allclose(np.linalg.norm(slope[sloped], axis=-1), 1.0, rtol=1e-12)
+    radial = np.einsum("ij,ij->i", slope[sloped][:, :2], grid.cell_center_points()[sloped][:, :2])
+    assert sloped.sum() > 0.9 * (held & fluid).sum() and (radial > 0).all()
+    np.testing.assert_allclose(-slope[sloped][:, 2], np.sin(np.radians(28.0)), atol=0.02)
+    closed = ParticlePhase(cells, geom, ParticleSettings())
+    np.testing.assert_array_equal(closed.wall_supported_packs(fluid, (0.0, 0.0, -G)) & fluid, fluid)
+    box = cp.cut_cells(cp.Grid((0, 0, 0), (1, 1, 1), (4, 4, 4)), cp.empty_geometry())
+    held, slope = ParticlePhase(box, cp.empty_geometry())._held_packs(np.ones((4, 4, 4), bool), (0.0, 0.0, -G))
+    assert held.all() and not slope.any()
+
+
+def test_case_1a_on_a_slope_rebounds_along_the_seats_normal_and_keeps_the_slide():
+    """`sloped_case_1a`: on a floor (n = −z) it is case 1a as `corrected_component` applies it along g,
+    u_z = −e1 u_z, the other components kept; on the hopper's cone (n 28° below the horizontal) a
+    parcel falling into denser packing keeps its slide along the cone and leaves the wall at e1 of
+    the speed it came with; moving away from the seat, or where the packing is not denser towards
+    it, or with case 1a off, nothing changes."""
+    garg = StressModel("garg", e1=0.3, e2=0.5).parameters()
+    v, grad_chi = np.array([0.1, -0.2, -0.5]), np.array([3.0, 1.0, -40.0])  # χ rises downwards
+    floor = sloped_case_1a(garg, *v, *grad_chi, 0.0, 0.0, -1.0)
+    u_z = corrected_component(garg, v[2], 0.0, 0.0, grad_chi[2], -G, 0.0, True, False)
+    assert floor[:2] == (v[0], v[1]) and floor[2] == pytest.approx(u_z, rel=1e-15) and u_z == pytest.approx(0.15)
+    a = np.radians(28.0)
+    n = np.array([np.cos(a), 0.0, -np.sin(a)])
+    for v in (np.array([0.0, 0.0, -1.0]), np.array([0.3, 0.2, -0.4])):
+        after = np.array(sloped_case_1a(garg, *v, *grad_chi, *n))
+        assert after @ n == pytest.approx(-0.3 * (v @ n), rel=1e-13)
+        np.testing.assert_allclose(after - (after @ n) * n, v - (v @ n) * n, rtol=0, atol=1e-15)
+    for v, grad, params in (([-0.3, 0.0, 0.4], grad_chi, garg), ([0.0, 0.0, -1.0], -grad_chi, garg),
+                            ([0.0, 0.0, -1.0], grad_chi, StressModel("garg", case_1a=False).parameters())):
+        assert sloped_case_1a(params, *v, *grad, *n) == tuple(v)
 
 
 def test_eps_max_rebounds_parcels_moving_into_denser_packing_in_any_pack():
