@@ -578,17 +578,19 @@ class ParticlePhase:
         g = tuple(float(v) for v in gravity)
         if g not in self._seats:
             self._seats[g] = self._seat_cells(np.asarray(g))
-        seat, seat_slope, axis, downward = self._seats[g]
+        seat, seat_slope, sloped, axis, downward = self._seats[g]
         # gravity's axis last, its low side first: the columns run up along the last index
         low_first = slice(None, None, -downward)
         held, slope = _held_packs(*(np.ascontiguousarray(np.moveaxis(a, axis, 2)[:, :, low_first])
-                                    for a in (packed, seat, seat_slope, self.outlet_cell)))
-        return tuple(np.ascontiguousarray(np.moveaxis(a[:, :, low_first], 2, axis)) for a in (held, slope))
+                                    for a in (packed, seat, seat_slope, self.outlet_cell)), sloped)
+        return tuple(np.ascontiguousarray(np.moveaxis(a[:, :, low_first], 2, axis)) if sloped or a is held
+                     else self._no_slope for a in (held, slope))
 
     def _seat_cells(self, g):
-        """(seat, seat slope, gravity's axis, ±1 along it) for `wall_supported_packs`: the seats, and
-        each seat's unit wall normal where it is sloped; a seat holding a facet within `FLAT_SEAT`
-        of g (a box wall below the bed, a floor facet even where a side wall meets it) is a floor."""
+        """(seat, seat slope, any sloped, gravity's axis, ±1 along it) for `wall_supported_packs`: the
+        seats, and each seat's unit wall normal where it is sloped; a seat holding a facet within
+        `FLAT_SEAT` of g (a box wall below the bed, a floor facet even where a side wall meets it) is
+        a floor."""
         size = np.linalg.norm(g)
         down = g / size if size > 0 else np.zeros(3)
         axis = int(np.argmax(np.abs(g)))
@@ -611,27 +613,27 @@ class ParticlePhase:
                 end = (slice(None),) * d + (0 if side == 0 else -1,)
                 seat[end] = True
                 seat_slope[end] = 0.0
-        return seat, seat_slope, axis, -1 if g[axis] < 0 else 1
+        return seat, seat_slope, bool(seat_slope.any()), axis, -1 if g[axis] < 0 else 1
 
 
 @njit(cache=True, error_model="numpy")
-def _held_packs(packed, seat, seat_slope, opening):
+def _held_packs(packed, seat, seat_slope, opening, sloped):
     """The packed cells 26-connected through packed cells to a packed ``seat`` cell, and their
     26-neighbours, none of them standing on an ``opening`` (`ParticlePhase.wall_supported_packs`);
-    and per cell the slope case 1a acts along there (`ParticlePhase._held_packs`).  Gravity along
-    the last axis, pointing to its low end: each column runs up from k = 0."""
+    and, if any seat is ``sloped``, per cell the slope case 1a acts along there
+    (`ParticlePhase._held_packs`; else a 1 × 1 × 1 zero).  Gravity along the last axis, pointing to
+    its low end: each column runs up from k = 0."""
     nx, ny, nz = packed.shape
     over = np.zeros((nx, ny, nz), dtype=np.bool_)  # an opening, or packed down to one
-    column = np.zeros((nx, ny, nz, 3))  # the slope of the seat at the foot of the packed column
+    size = (nx, ny, nz, 3) if sloped else (1, 1, 1, 3)
+    column = np.zeros(size)  # the slope of the seat at the foot of the packed column
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
-                below = k > 0 and packed[i, j, k - 1]
                 over[i, j, k] = opening[i, j, k] or (packed[i, j, k] and k > 0 and over[i, j, k - 1])
-                if packed[i, j, k] and seat[i, j, k]:
-                    column[i, j, k] = seat_slope[i, j, k]
-                elif packed[i, j, k] and below:
-                    column[i, j, k] = column[i, j, k - 1]
+                if sloped and packed[i, j, k] and (seat[i, j, k] or (k > 0 and packed[i, j, k - 1])):
+                    for d in range(3):  # component by component: a slice copy costs ~40 ns more
+                        column[i, j, k, d] = seat_slope[i, j, k, d] if seat[i, j, k] else column[i, j, k - 1, d]
     held = np.zeros((nx, ny, nz), dtype=np.bool_)
     stack = np.empty((nx * ny * nz, 3), dtype=np.int64)  # each cell is pushed at most once
     top = 0
@@ -643,7 +645,7 @@ def _held_packs(packed, seat, seat_slope, opening):
                     stack[top, 0], stack[top, 1], stack[top, 2] = i, j, k
                     top += 1
     out = np.zeros((nx, ny, nz), dtype=np.bool_)
-    slope = np.zeros((nx, ny, nz, 3))
+    slope = np.zeros(size)
     while top > 0:
         top -= 1
         i, j, k = stack[top, 0], stack[top, 1], stack[top, 2]
@@ -656,14 +658,18 @@ def _held_packs(packed, seat, seat_slope, opening):
                         held[a, b, c] = True
                         stack[top, 0], stack[top, 1], stack[top, 2] = a, b, c
                         top += 1
-                    if not out[a, b, c]:  # a held cell's own column's slope, set below, overrides this
+                    if not out[a, b, c]:
                         out[a, b, c] = True
-                        slope[a, b, c] = column[i, j, k]
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                if held[i, j, k]:
-                    slope[i, j, k] = column[i, j, k]
+                        if sloped:  # a held cell's own column's slope, set below, overrides this
+                            for d in range(3):
+                                slope[a, b, c, d] = column[i, j, k, d]
+    if sloped:
+        for i in range(nx):
+            for j in range(ny):
+                for k in range(nz):
+                    if held[i, j, k]:
+                        for d in range(3):
+                            slope[i, j, k, d] = column[i, j, k, d]
     return out, slope
 
 
