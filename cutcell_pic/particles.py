@@ -43,9 +43,9 @@ from .walls import (BOX_OPEN, BOX_PERIODIC, BOX_WALL, PARCEL_ACTIVE, count_cross
 MIN_SEED_FRACTION = 0.05  # cells with less fluid get no parcel at seeding
 STRESS_FREE = 2  # `_advance` mode of a cell cut by an outlet
 OVERPACKED = 3  # `_advance` mode of a cell at ε_s ≥ eps_max
-SLOPED = 4  # `_advance` mode of a cell held by a sloped seat: case 1a along the seat's normal
+SLOPED = 4  # `_advance` mode of a held cell a sloped seat cuts: case 1a along the seat's normal
 SEAT_SLOPE = 0.05  # least component along g of a wall's unit normal for a pack to rest on it (~3° off vertical)
-FLAT_SEAT = 1e-9  # a seat with a facet whose unit normal is within this of g is a floor: case 1a along g
+FLAT_SEAT = 1e-9  # a seat with a facet of unit normal n, 1 − n·ĝ ≤ this, is a floor: case 1a along g
 
 
 class ParcelError(CutCellPicError, ValueError):
@@ -307,7 +307,7 @@ class ParticlePhase:
         self.clearance = wall_clearance(cells.facet_ptr, self.kappa)
         self.everywhere = np.ones(self.kappa.shape, dtype=np.bool_)  # case 1a unrestricted (or not used)
         self._no_slope = np.zeros((1, 1, 1, 3))  # read only in `SLOPED` cells, which then there are none of
-        self._seats = {}  # gravity → the cells a pack can rest on and their slopes (`wall_supported_packs`)
+        self._seats = {}  # gravity → `_Seats`: where a pack can rest, and the slopes case 1a acts along
         nx, ny, nz = grid.shape
         # Σ w V_p, Σ w V_p v_p per cell and Σ w β̃ V_p, Σ w β̃ V_p v_p,d per d-face, filled by `advance` or
         # `deposit`: one set per thread
@@ -533,14 +533,18 @@ class ParticlePhase:
         stress = self.settings.stress
         tau, chi = stress.cell_fields(eps_s)
         limited = stress.packing_rules and stress.case_1a and stress.wall_supported
-        rebound, slope = self._held_packs(chi > 0, gravity) if limited else (self.everywhere, self._no_slope)
+        rebound = self.wall_supported_packs(chi > 0, gravity) if limited else self.everywhere
         # an outlet is an opening, not a floor: the parcels in a cell it cuts fall out freely (no
-        # A_coll), while its packing still holds back the cells above, so it cannot overfill
-        # (taken as cells like any other, a packed outlet cell stood on its outlet facets and
-        # Garg's rules rebounded every parcel in and above it: the hopper never discharged)
+        # A_coll; taken as cells like any other, a packed outlet cell stood on its outlet facets and
+        # Garg's rules rebounded every parcel in and above it: the hopper never discharged), and the
+        # packed cells standing on it are not held (`wall_supported_packs`)
         mode = rebound.view(np.int8)
+        slope = self._no_slope
         if limited:
-            mode = np.where(rebound & slope.any(axis=-1), np.int8(SLOPED), mode)
+            seats = self._seat_cells(gravity)
+            if seats.sloped is not None:  # case 1a along the seat's normal in the cells a sloped seat cuts
+                mode = np.where(rebound & seats.sloped, np.int8(SLOPED), mode)
+                slope = seats.slope
         if stress.packing_rules and stress.eps_max is not None:
             mode = np.where(eps_s >= stress.eps_max, np.int8(OVERPACKED), mode)
         if self.has_outlet_cells:
@@ -566,33 +570,26 @@ class ParticlePhase:
         """Cells in, or next to (26-neighbours), a pack that rests on a wall: a 26-connected group of
         packed cells with a cell against a wall that gravity pushes it on (a box wall on the low
         side along gravity, or a cut cell whose wall normal has a component along g above
-        `SEAT_SLOPE`), less the packed cells standing on an opening (a column of packed cells,
-        along gravity's axis, down to a cell an outlet cuts: what holds them up is leaving)."""
-        return self._held_packs(packed, gravity)[0]
+        `SEAT_SLOPE`), less the cells standing on an opening: a cell an outlet cuts and the packed
+        cells above it along gravity's axis up to the first seat (what holds them up is leaving)."""
+        seats = self._seat_cells(gravity)
+        moved = np.ascontiguousarray(np.moveaxis(packed, seats.axis, 2)[:, :, seats.low_first])
+        held = _held_packs(moved, seats.seat_moved, seats.opening_moved)
+        return np.ascontiguousarray(np.moveaxis(held[:, :, seats.low_first], 2, seats.axis))
 
-    def _held_packs(self, packed, gravity):
-        """(`wall_supported_packs`, slope): per cell the unit normal of the sloped seat whose case 1a
-        acts there (zero where a floor holds the pack, or none): the seat at the foot of the cell's
-        column of packed cells (along gravity's axis), for a cell next to the pack the one of a held
-        cell beside it."""
+    def _seat_cells(self, gravity) -> "_Seats":
+        """The seats for gravity (cached): where a pack can rest (`wall_supported_packs`), and where
+        case 1a acts along a sloped seat's unit wall normal instead of along g (``sloped``, None if
+        no seat is sloped, and ``slope``): in the seats that hold no facet with 1 − n·ĝ ≤
+        `FLAT_SEAT` (a hopper's cone; a box wall below the bed, a floor facet even where a side wall
+        meets it, is a floor).  Only there: above them the pack rests on the pack below, and carrying
+        the cone's normal up each column let the pack along the wall outrun the core (the hopper at
+        1.40 × Beverloo, its top heaped in the middle, a cell at ε_s 0.99; docs/measurements.md)."""
         g = tuple(float(v) for v in gravity)
-        if g not in self._seats:
-            self._seats[g] = self._seat_cells(np.asarray(g))
-        seat, seat_slope, sloped, axis, downward = self._seats[g]
-        # gravity's axis last, its low side first: the columns run up along the last index
-        low_first = slice(None, None, -downward)
-        held, slope = _held_packs(*(np.ascontiguousarray(np.moveaxis(a, axis, 2)[:, :, low_first])
-                                    for a in (packed, seat, seat_slope, self.outlet_cell)), sloped)
-        return tuple(np.ascontiguousarray(np.moveaxis(a[:, :, low_first], 2, axis)) if sloped or a is held
-                     else self._no_slope for a in (held, slope))
-
-    def _seat_cells(self, g):
-        """(seat, seat slope, any sloped, gravity's axis, ±1 along it) for `wall_supported_packs`: the
-        seats, and each seat's unit wall normal where it is sloped; a seat holding a facet within
-        `FLAT_SEAT` of g (a box wall below the bed, a floor facet even where a side wall meets it) is
-        a floor."""
+        if g in self._seats:
+            return self._seats[g]
         size = np.linalg.norm(g)
-        down = g / size if size > 0 else np.zeros(3)
+        down = np.asarray(g) / size if size > 0 else np.zeros(3)
         axis = int(np.argmax(np.abs(g)))
         cells = self.cells
         # beyond the faceting of a vertical wall: the cut pieces of the rotated box's walls carry
@@ -604,73 +601,73 @@ class ParticlePhase:
         owner = np.repeat(np.arange(self.grid.n_cells), np.diff(cells.facet_ptr))
         floor = np.zeros(self.grid.n_cells, dtype=bool)
         floor[owner[self.geom.normals[cells.facet_index] @ down >= 1.0 - FLAT_SEAT]] = True
-        norm = np.linalg.norm(cells.wall_normal, axis=-1, keepdims=True)
-        sloped = seat & ~floor.reshape(seat.shape)
-        seat_slope = np.where(sloped[..., None], cells.wall_normal / np.where(norm > 0, norm, 1.0), 0.0)
+        floor = floor.reshape(seat.shape)
         for d in range(3):
             side = 0 if g[d] < 0 else 1
             if g[d] != 0.0 and self.box_kind[d, side] == BOX_WALL:
                 end = (slice(None),) * d + (0 if side == 0 else -1,)
-                seat[end] = True
-                seat_slope[end] = 0.0
-        return seat, seat_slope, bool(seat_slope.any()), axis, -1 if g[axis] < 0 else 1
+                seat[end] = floor[end] = True
+        sloped = seat & ~floor
+        norm = np.linalg.norm(cells.wall_normal, axis=-1, keepdims=True)
+        slope = np.where(sloped[..., None], cells.wall_normal / np.where(norm > 0, norm, 1.0), 0.0)
+        low_first = slice(None, None, 1 if g[axis] < 0 else -1)
+        seat_moved, opening_moved = (np.ascontiguousarray(np.moveaxis(a, axis, 2)[:, :, low_first])
+                                     for a in (seat, self.outlet_cell))
+        self._seats[g] = _Seats(axis, low_first, seat_moved, opening_moved, sloped if sloped.any() else None,
+                                slope if sloped.any() else self._no_slope)
+        return self._seats[g]
+
+
+@dataclass(frozen=True)
+class _Seats:
+    """`ParticlePhase._seat_cells`: gravity's axis and the slice that puts its low side first, the
+    seats and the outlet cells with that axis last, low side first (for `_held_packs`), and the
+    cells where case 1a acts along a sloped seat's unit normal, with that normal per cell."""
+
+    axis: int
+    low_first: slice
+    seat_moved: np.ndarray
+    opening_moved: np.ndarray
+    sloped: np.ndarray | None
+    slope: np.ndarray
 
 
 @njit(cache=True, error_model="numpy")
-def _held_packs(packed, seat, seat_slope, opening, sloped):
+def _held_packs(packed, seat, opening):
     """The packed cells 26-connected through packed cells to a packed ``seat`` cell, and their
-    26-neighbours, none of them standing on an ``opening`` (`ParticlePhase.wall_supported_packs`);
-    and, if any seat is ``sloped``, per cell the slope case 1a acts along there
-    (`ParticlePhase._held_packs`; else a 1 × 1 × 1 zero).  Gravity along the last axis, pointing to
-    its low end: each column runs up from k = 0."""
+    26-neighbours, none of them standing on an ``opening`` (`ParticlePhase.wall_supported_packs`).
+    Gravity along the last axis, pointing to its low end: each column runs up from k = 0."""
     nx, ny, nz = packed.shape
-    over = np.zeros((nx, ny, nz), dtype=np.bool_)  # an opening, or packed down to one
-    size = (nx, ny, nz, 3) if sloped else (1, 1, 1, 3)
-    column = np.zeros(size)  # the slope of the seat at the foot of the packed column
+    over = np.zeros((nx, ny, nz), dtype=np.bool_)  # an opening, or packed down to one (no seat between)
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
-                over[i, j, k] = opening[i, j, k] or (packed[i, j, k] and k > 0 and over[i, j, k - 1])
-                if sloped and packed[i, j, k] and (seat[i, j, k] or (k > 0 and packed[i, j, k - 1])):
-                    for d in range(3):  # component by component: a slice copy costs ~40 ns more
-                        column[i, j, k, d] = seat_slope[i, j, k, d] if seat[i, j, k] else column[i, j, k - 1, d]
+                over[i, j, k] = opening[i, j, k] or (packed[i, j, k] and not seat[i, j, k] and k > 0
+                                                      and over[i, j, k - 1])
     held = np.zeros((nx, ny, nz), dtype=np.bool_)
     stack = np.empty((nx * ny * nz, 3), dtype=np.int64)  # each cell is pushed at most once
     top = 0
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
-                if packed[i, j, k] and seat[i, j, k] and not over[i, j, k]:
+                if packed[i, j, k] and seat[i, j, k]:
                     held[i, j, k] = True
                     stack[top, 0], stack[top, 1], stack[top, 2] = i, j, k
                     top += 1
     out = np.zeros((nx, ny, nz), dtype=np.bool_)
-    slope = np.zeros(size)
     while top > 0:
         top -= 1
         i, j, k = stack[top, 0], stack[top, 1], stack[top, 2]
         for a in range(max(i - 1, 0), min(i + 2, nx)):
             for b in range(max(j - 1, 0), min(j + 2, ny)):
                 for c in range(max(k - 1, 0), min(k + 2, nz)):
-                    if over[a, b, c]:
-                        continue
-                    if packed[a, b, c] and not held[a, b, c]:
-                        held[a, b, c] = True
-                        stack[top, 0], stack[top, 1], stack[top, 2] = a, b, c
-                        top += 1
-                    if not out[a, b, c]:
+                    if not over[a, b, c]:
                         out[a, b, c] = True
-                        if sloped:  # a held cell's own column's slope, set below, overrides this
-                            for d in range(3):
-                                slope[a, b, c, d] = column[i, j, k, d]
-    if sloped:
-        for i in range(nx):
-            for j in range(ny):
-                for k in range(nz):
-                    if held[i, j, k]:
-                        for d in range(3):
-                            slope[i, j, k, d] = column[i, j, k, d]
-    return out, slope
+                        if packed[a, b, c] and not held[a, b, c]:
+                            held[a, b, c] = True
+                            stack[top, 0], stack[top, 1], stack[top, 2] = a, b, c
+                            top += 1
+    return out
 
 
 @njit(cache=True, error_model="numpy")

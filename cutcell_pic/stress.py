@@ -48,13 +48,13 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
     26-neighbours) to a wall that gravity pushes them against, and in the cells next to them
     (`ParticlePhase.wall_supported_packs`); the other rules act everywhere.  Two more rules of this
     package for walls that are not floors: a packed column standing on an opening (down along g to
-    a cell an outlet cuts) is not held, and where a pack's column stands on a sloped seat (a wall
-    with no facet within 1e-9 of horizontal, such as a hopper's cone) case 1a acts along that
-    seat's unit normal instead of along g (`sloped_case_1a`), so the pack slides along a
-    frictionless cone.  Along g, case 1a stopped every parcel moving down through the hopper's pack
+    a cell an outlet cuts, with no seat between) is not held, and in the cells a sloped seat cuts
+    (a wall with no facet within 1 − n·ĝ ≤ 1e-9 of horizontal, such as a hopper's cone) case 1a acts
+    along that seat's unit normal instead of along g (`sloped_case_1a`), so the pack slides along a
+    frictionless cone.  Both only with ``wall_supported``.  Along g, case 1a stopped every parcel moving down through the hopper's pack
     where the cell below was the denser: its cone stood as a floor, a narrow channel drained over
     the outlet (funnel flow) at 0.58–0.61 × Beverloo's rate on 1–0.625 cm cells; with both rules the
-    whole pack moves down (mass flow, as a frictionless 28° cone gives) at 0.76 / 0.73 / 0.67 × on
+    whole pack moves down (mass flow, as a frictionless 28° cone gives) at 0.70 / 0.73 / 0.65 × on
     1 / 0.8 / 0.625 cm cells (docs/measurements.md).
 
 ``"mfix-exa"`` — the later MFIX / MFiX-Exa limiter: Snider's stress and per-direction limiter with
@@ -217,7 +217,7 @@ def corrected_component(params, u, big_u, grad_tau, grad_chi, gravity, scale, re
 
 @njit(cache=True, inline="always", error_model="numpy")
 def sloped_case_1a(params, v0, v1, v2, c0, c1, c2, n0, n1, n2):
-    """Garg's case 1a in a pack held by a sloped seat, along the seat's unit normal n (into the
+    """Garg's case 1a in the held cells a sloped seat cuts, along its unit normal n (into the
     wall) instead of along g: a parcel moving towards the seat (V·n > 0) into denser packing
     (∇χ·n > 0, c = ∇χ at the parcel) rebounds along n, V ← V − (1 + e1)(V·n) n, and keeps its
     slide along the seat, as a frictionless wall lets it.  On a floor n = ĝ and this is case 1a as

@@ -598,33 +598,42 @@ def test_case_1a_acts_only_in_packs_held_by_a_wall():
 
 
 def test_a_pack_on_the_hoppers_cone_is_held_along_the_cones_normal_and_none_over_its_outlet():
-    """`ParticlePhase._held_packs` on geometries/hopper.stl (cone half-angle 28°, a 4 cm outlet disc at
-    z = 0; 1 cm cells), every fluid cell packed: no packed cell whose column (along g) runs down to a
-    cell the outlet cuts is held, nor marked beside a held one, and every other fluid cell is; where
-    the column stands on the cone, case 1a acts along the cone's unit normal (out of the fluid: its
-    component along g is sin 28° = 0.469 for the smooth cone, its horizontal part points away from
-    the axis); with the outlet taken as a wall instead, the whole pack is held.  In a closed box
-    the floor holds its packs along g (no slope), as before this rule."""
+    """`ParticlePhase.wall_supported_packs` on geometries/hopper.stl (cone half-angle 28°, a 4 cm
+    outlet disc at z = 0; 1 cm cells), every fluid cell packed: the cells the outlet cuts and the
+    packed cells above them up to the first seat are neither held nor marked beside a held one,
+    and every other fluid cell is held; with the outlet taken as a wall instead, the whole pack is.
+    In the cells the cone cuts, case 1a acts along the cone's unit normal (`ParticlePhase._seat_cells`:
+    out of the fluid, its component along g sin 28° = 0.469 for the smooth cone, its horizontal
+    part pointing away from the axis), elsewhere along g.  In a closed box the floor holds its
+    packs along g (no slope), as before these rules."""
     geom = cp.load_geometry(GEOMETRIES / "hopper.stl")
     outlet = cp.select_facets(geom, plane=((0, 0, 0), (0, 0, -1)))
     grid = grid_around(*geom.bounds, 0.01, on_planes=(False, False, True), offset=0.5)  # as examples/hopper.py
     cells = cp.cut_cells(grid, geom)
     phase = ParticlePhase(cells, geom, ParticleSettings(outlet_facets=outlet))
     fluid = cells.volume_fraction > 0
-    held, slope = phase._held_packs(fluid, (0.0, 0.0, -G))
-    over_outlet = np.maximum.accumulate(phase.outlet_cell, axis=2) & fluid  # every fluid cell is packed
-    assert over_outlet.sum() > 20 * phase.outlet_cell.sum() > 0
-    np.testing.assert_array_equal(held & fluid, fluid & ~over_outlet)
-    sloped = (np.linalg.norm(slope, axis=-1) > 0) & fluid
-    np.testing.assert_allclose(np.linalg.norm(slope[sloped], axis=-1), 1.0, rtol=1e-12)
-    radial = np.einsum("ij,ij->i", slope[sloped][:, :2], grid.cell_center_points()[sloped][:, :2])
-    assert sloped.sum() > 0.9 * (held & fluid).sum() and (radial > 0).all()
-    np.testing.assert_allclose(-slope[sloped][:, 2], np.sin(np.radians(28.0)), atol=0.02)
+    held = phase.wall_supported_packs(fluid, (0.0, 0.0, -G))
+    seats = phase._seat_cells((0.0, 0.0, -G))
+    over = phase.outlet_cell.copy()
+    for k in range(1, grid.shape[2]):
+        over[:, :, k] |= fluid[:, :, k] & ~seats.seat_moved[:, :, k] & over[:, :, k - 1]
+    assert (over & fluid).sum() > 10 * phase.outlet_cell.sum() > 0
+    assert (over & seats.seat_moved).sum() == 0 < (seats.seat_moved[:, :, 1:] & over[:, :, :-1]).sum()
+    np.testing.assert_array_equal(held & fluid, fluid & ~over)
+    sloped = seats.sloped
+    cone = (cells.wall_area > 0) & (cells.wall_normal[..., 2] < -0.4) & ~phase.outlet_cell
+    np.testing.assert_array_equal(sloped, cone)
+    np.testing.assert_array_equal(np.linalg.norm(seats.slope, axis=-1) > 0, sloped)
+    np.testing.assert_allclose(np.linalg.norm(seats.slope[sloped], axis=-1), 1.0, rtol=1e-12)
+    radial = np.einsum("ij,ij->i", seats.slope[sloped][:, :2], grid.cell_center_points()[sloped][:, :2])
+    assert sloped.sum() > 100 and (radial > 0).all()
+    np.testing.assert_allclose(-seats.slope[sloped][:, 2], np.sin(np.radians(28.0)), atol=0.02)
     closed = ParticlePhase(cells, geom, ParticleSettings())
     np.testing.assert_array_equal(closed.wall_supported_packs(fluid, (0.0, 0.0, -G)) & fluid, fluid)
     box = cp.cut_cells(cp.Grid((0, 0, 0), (1, 1, 1), (4, 4, 4)), cp.empty_geometry())
-    held, slope = ParticlePhase(box, cp.empty_geometry())._held_packs(np.ones((4, 4, 4), bool), (0.0, 0.0, -G))
-    assert held.all() and not slope.any()
+    phase = ParticlePhase(box, cp.empty_geometry())
+    assert phase.wall_supported_packs(np.ones((4, 4, 4), bool), (0.0, 0.0, -G)).all()
+    assert phase._seat_cells((0.0, 0.0, -G)).sloped is None
 
 
 def test_case_1a_on_a_slope_rebounds_along_the_seats_normal_and_keeps_the_slide():

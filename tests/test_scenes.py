@@ -133,13 +133,13 @@ def test_hopper_reports_its_discharge_against_beverloo(tmp_path):
     0.002)^{5/2} = 0.70 kg/s.  The mean rate over 0.2–0.4 s must lie within 40 % of it: the model
     has neither wall nor inter-particle friction (which Beverloo's C carries), and the parcels fall
     freely only in the cells the outlet cuts, so the rate depends on the cell (measured with case 1a
-    along the cone's normal: 1.45–1.66 × on 2 cm cells, 1.08 / 1.16 / 1.08 × here for seeds
-    scene / 1 / 2, 0.76 / 0.73 / 0.67 × over 0.3–0.6 s on 1 / 0.8 / 0.625 cm; with case 1a along g,
+    along the cone's normal: 0.98 / 1.06 / 1.08 × here for seeds scene / 1 / 2, 0.70 / 0.73 /
+    0.65 × over 0.3–0.6 s on 1 / 0.8 / 0.625 cm; with case 1a along g,
     the cone holding its pack as a floor: 0.92–1.03 × on 2 cm, 0.55 / 0.83 × here, 0.58–0.61 × on
     1–0.625 cm).  Before the parcels in outlet cells were freed of A_coll the pack stood on the
     outlet: 0 kg/s.  And the pack slides down the frictionless cone as a whole (mass flow): in the
     cylinder, 16–24 cm up, the parcels by the wall (r > 6 cm) move down at least half as fast as
-    those by the axis (r < 4 cm); measured 2.9 / 2.5 / 2.3 × as fast, against 0.36 / 0.24 × with
+    those by the axis (r < 4 cm); measured 3.0 / 2.5 / 2.1 × as fast, against 0.36 / 0.24 × with
     case 1a along g, where a channel over the outlet drained and the rest stood (funnel flow)."""
     sim, summary, rows = run_scene("hopper", tmp_path, 0.4, cell=0.0125, parcels_per_cell=6)
     x, v = sim.parcels.position, sim.parcels.velocity
