@@ -574,7 +574,7 @@ class ParticlePhase:
         cells above it along gravity's axis up to the first seat (what holds them up is leaving)."""
         seats = self._seat_cells(gravity)
         moved = np.ascontiguousarray(np.moveaxis(packed, seats.axis, 2)[:, :, seats.low_first])
-        held = _held_packs(moved, seats.seat_moved, seats.opening_moved)
+        held = _held_packs(moved, seats.seat_moved, seats.opening_moved, self.has_outlet_cells)
         return np.ascontiguousarray(np.moveaxis(held[:, :, seats.low_first], 2, seats.axis))
 
     def _seat_cells(self, gravity) -> "_Seats":
@@ -633,17 +633,19 @@ class _Seats:
 
 
 @njit(cache=True, error_model="numpy")
-def _held_packs(packed, seat, opening):
+def _held_packs(packed, seat, opening, openings):
     """The packed cells 26-connected through packed cells to a packed ``seat`` cell, and their
-    26-neighbours, none of them standing on an ``opening`` (`ParticlePhase.wall_supported_packs`).
-    Gravity along the last axis, pointing to its low end: each column runs up from k = 0."""
+    26-neighbours, none of them standing on an ``opening`` (`ParticlePhase.wall_supported_packs`;
+    ``openings``: there is one).  Gravity along the last axis, pointing to its low end: each
+    column runs up from k = 0."""
     nx, ny, nz = packed.shape
     over = np.zeros((nx, ny, nz), dtype=np.bool_)  # an opening, or packed down to one (no seat between)
     for i in range(nx):
         for j in range(ny):
-            for k in range(nz):
-                over[i, j, k] = opening[i, j, k] or (packed[i, j, k] and not seat[i, j, k] and k > 0
-                                                      and over[i, j, k - 1])
+            if openings:
+                for k in range(nz):
+                    over[i, j, k] = opening[i, j, k] or (packed[i, j, k] and not seat[i, j, k] and k > 0
+                                                          and over[i, j, k - 1])
     held = np.zeros((nx, ny, nz), dtype=np.bool_)
     stack = np.empty((nx * ny * nz, 3), dtype=np.int64)  # each cell is pushed at most once
     top = 0
