@@ -640,9 +640,9 @@ def _held_packs(packed, seat, opening, openings):
     column runs up from k = 0."""
     nx, ny, nz = packed.shape
     over = np.zeros((nx, ny, nz), dtype=np.bool_)  # an opening, or packed down to one (no seat between)
-    for i in range(nx):
-        for j in range(ny):
-            if openings:
+    if openings:
+        for i in range(nx):
+            for j in range(ny):
                 for k in range(nz):
                     over[i, j, k] = opening[i, j, k] or (packed[i, j, k] and not seat[i, j, k] and k > 0
                                                           and over[i, j, k - 1])

@@ -47,15 +47,15 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
     (default) case 1a acts only in packs connected through packed cells (ε_s ≥ ε_cp,
     26-neighbours) to a wall that gravity pushes them against, and in the cells next to them
     (`ParticlePhase.wall_supported_packs`); the other rules act everywhere.  Two more rules of this
-    package for walls that are not floors: a packed column standing on an opening (down along g to
-    a cell an outlet cuts, with no seat between) is not held, and in the cells a sloped seat cuts
-    (a wall with no facet within 1 − n·ĝ ≤ 1e-9 of horizontal, such as a hopper's cone) case 1a acts
-    along that seat's unit normal instead of along g (`sloped_case_1a`), so the pack slides along a
-    frictionless cone.  Both only with ``wall_supported``.  Along g, case 1a stopped every parcel moving down through the hopper's pack
-    where the cell below was the denser: its cone stood as a floor, a narrow channel drained over
-    the outlet (funnel flow) at 0.58–0.61 × Beverloo's rate on 1–0.625 cm cells; with both rules the
-    whole pack moves down (mass flow, as a frictionless 28° cone gives) at 0.70 / 0.73 / 0.65 × on
-    1 / 0.8 / 0.625 cm cells (docs/measurements.md).
+    package, also only with ``wall_supported``, for walls that are not floors: a packed column
+    standing on an opening (down along g to a cell an outlet cuts, with no seat between) is not
+    held, and in the cells a sloped seat cuts (one with no facet whose unit normal n has
+    1 − n·ĝ ≤ 1e-9, such as a hopper's cone) case 1a acts along the seat's unit normal instead of
+    along g (`sloped_case_1a`), so the pack slides along a frictionless cone.  Along g, case 1a
+    stopped every parcel moving down through the hopper's pack where the cell below was the
+    denser: its cone stood as a floor, a narrow channel drained over the outlet (funnel flow) at
+    0.58–0.61 × Beverloo's rate on 1–0.625 cm cells; with both rules the whole pack moves down
+    (mass flow, as a frictionless 28° cone gives) at 0.70 / 0.73 / 0.65 × (docs/measurements.md).
 
 ``"mfix-exa"`` — the later MFIX / MFiX-Exa limiter: Snider's stress and per-direction limiter with
     the drag implicit in the correction, δV = −Δt ∇τ / (ρ_p ε_s (1 + Δt/τ_p)), clipped against
