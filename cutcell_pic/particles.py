@@ -340,10 +340,9 @@ class ParticlePhase:
 
             self.outlet_facet = resolve_facets(geom, settings.outlet_facets)
         # cells an outlet cuts: the solids there leave freely, so they hold no stress (see `advance`)
-        per_cell = np.diff(cells.facet_ptr)
-        owner = np.repeat(np.arange(grid.n_cells), per_cell)
+        self._piece_cell = np.repeat(np.arange(grid.n_cells), np.diff(cells.facet_ptr))  # cell of each facet piece
         self.outlet_cell = np.zeros(grid.n_cells, dtype=bool)
-        self.outlet_cell[owner[self.outlet_facet[cells.facet_index]]] = True
+        self.outlet_cell[self._piece_cell[self.outlet_facet[cells.facet_index]]] = True
         self.outlet_cell = self.outlet_cell.reshape(grid.shape)
         self.has_outlet_cells = bool(self.outlet_cell.any())
         self._inlet_carry = np.zeros(len(settings.inlets))
@@ -598,9 +597,8 @@ class ParticlePhase:
         # cylinder bed: 5.8 %), where the aligned box's walls hold none.  Real seats are far steeper:
         # the hopper's cone 0.47, the cylinder bed's cells where its floor meets its wall ≥ 0.1
         seat = (cells.wall_area > 0) & (cells.wall_normal @ down > SEAT_SLOPE) & ~self.outlet_cell
-        owner = np.repeat(np.arange(self.grid.n_cells), np.diff(cells.facet_ptr))
         floor = np.zeros(self.grid.n_cells, dtype=bool)
-        floor[owner[self.geom.normals[cells.facet_index] @ down >= 1.0 - FLAT_SEAT]] = True
+        floor[self._piece_cell[self.geom.normals[cells.facet_index] @ down >= 1.0 - FLAT_SEAT]] = True
         floor = floor.reshape(seat.shape)
         for d in range(3):
             side = 0 if g[d] < 0 else 1

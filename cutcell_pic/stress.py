@@ -55,7 +55,8 @@ one by name in a scene (``STRESS_MODELS``); "none" builds nothing.
     stopped every parcel moving down through the hopper's pack where the cell below was the
     denser: its cone stood as a floor, a narrow channel drained over the outlet (funnel flow) at
     0.58–0.61 × Beverloo's rate on 1–0.625 cm cells; with both rules the whole pack moves down
-    (mass flow, as a frictionless 28° cone gives) at 0.70 / 0.73 / 0.65 × (docs/measurements.md).
+    (mass flow, as a frictionless 28° cone gives) at 0.70 / 0.73 / 0.65 × on 1 / 0.8 / 0.625 cm
+    cells (docs/measurements.md).
 
 ``"mfix-exa"`` — the later MFIX / MFiX-Exa limiter: Snider's stress and per-direction limiter with
     the drag implicit in the correction, δV = −Δt ∇τ / (ρ_p ε_s (1 + Δt/τ_p)), clipped against

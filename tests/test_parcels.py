@@ -613,7 +613,7 @@ def test_a_pack_on_the_hoppers_cone_is_held_along_the_cones_normal_and_none_over
     phase = ParticlePhase(cells, geom, ParticleSettings(outlet_facets=outlet))
     fluid = cells.volume_fraction > 0
     held = phase.wall_supported_packs(fluid, (0.0, 0.0, -G))
-    seats = phase._seat_cells((0.0, 0.0, -G))
+    seats = phase._seat_cells((0.0, 0.0, -G))  # with g along −z its arrays are in the grid's own order
     over = phase.outlet_cell.copy()
     for k in range(1, grid.shape[2]):
         over[:, :, k] |= fluid[:, :, k] & ~seats.seat_moved[:, :, k] & over[:, :, k - 1]
